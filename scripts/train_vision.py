@@ -35,8 +35,8 @@ from _common import atomic_write_bytes, run_metadata, save_figure, write_json
 TRAIN_PRESETS = {
     # name: (data preset, iterations, batch, validation every)
     "tiny": ("tiny", 40, 16, 20),
-    "quick": ("quick", 1500, 32, 500),
-    "paper": ("paper", 6000, 32, 1500),
+    "quick": ("quick", 1500, 24, 500),
+    "paper": ("paper", 8000, 32, 2000),
 }
 DEFAULT_BACKGROUNDS = _common.ROOT / "out" / "backgrounds"
 

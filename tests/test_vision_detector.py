@@ -205,3 +205,14 @@ def test_ranked_lists_each_box_for_its_top_labels():
     assert d.ranked(top_k=1)[1].tolist() == [1, 3]
     empty = Detections(np.zeros((0, 4)), np.zeros(0), np.zeros((0, 13)), np.zeros(0, int))
     assert [len(a) for a in empty.ranked()] == [0, 0, 0]
+
+
+def test_targets_weight_every_object_equally():
+    index = {lab: k for k, lab in enumerate(GRASP_LABELS)}
+    boxes = np.array([[4, 4, 100, 60], [110, 20, 118, 32]], float)  # a big box and a die-sized one
+    t = make_targets(boxes, np.array([9, 6]), np.array([False, False]), (128, 64), index)
+    big = t["cls"] == index[9]
+    small = t["cls"] == index[6]
+    assert big.sum() > 20 * small.sum() > 0  # the big object owns far more cells ...
+    np.testing.assert_allclose([t["wsz"][big].sum(), t["wsz"][small].sum()], [1.0, 1.0], rtol=1e-5)  # ... same weight
+    assert t["wsz"][~(big | small)].sum() == 0

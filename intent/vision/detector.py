@@ -119,7 +119,8 @@ class DetectorNet(nn.Module):
         a = self.s4(self.stem(x))
         b = self.s8(a)
         c = self.s16(b)
-        c = self.context(torch.cat([c, F.max_pool2d(c, 5, 1, 2), F.max_pool2d(c, 9, 1, 4)], 1))
+        p5 = F.max_pool2d(c, 5, 1, 2)  # SPPF: a 5 x 5 max pool twice is the 9 x 9 one, cheaper
+        c = self.context(torch.cat([c, p5, F.max_pool2d(p5, 5, 1, 2)], 1))
         p = self.lat16(c)
         p = F.interpolate(p, size=b.shape[-2:], mode="nearest") + self.lat8(b)
         p = F.interpolate(p, size=a.shape[-2:], mode="nearest") + self.lat4(a)

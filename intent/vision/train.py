@@ -5,7 +5,8 @@ network is fully convolutional, and crops make CPU training several times faster
 onto a background with probability ``augment.paste``, photometric and geometric jitter, then the
 CenterNet targets at stride 4: a Gaussian peak per object centre (penalty-reduced focal loss);
 log box size, the centre's offset from the cell and the class (cross-entropy) on the cells near the
-centre (Gaussian >= 0.5, weighted by it), so a peak one cell off still gives the right box.
+centre (Gaussian >= 0.5, weighted by it and normalised to a total of 1 per object, so small objects
+count as much as big ones), so a peak one cell off still gives the right box.
 Boxes left less than half inside a crop are ignored (no loss either way on their cells).
 
 Evaluation on held-out frames: mAP@0.5 (:mod:`intent.vision.metrics`; each box scored for its three
@@ -66,6 +67,7 @@ def make_targets(boxes: np.ndarray, labels: np.ndarray, ignore: np.ndarray, size
     gw, gh = size[0] // STRIDE, size[1] // STRIDE
     heat = np.zeros((gh, gw), np.float32)
     owner = np.zeros((gh, gw), np.float32)  # Gaussian value of the object owning a cell
+    owner_id = np.full((gh, gw), -1, np.int64)
     cls = np.full((gh, gw), -1, np.int64)
     wsz = np.zeros((gh, gw), np.float32)
     sz = np.zeros((2, gh, gw), np.float32)
@@ -88,6 +90,7 @@ def make_targets(boxes: np.ndarray, labels: np.ndarray, ignore: np.ndarray, size
         heat = np.maximum(heat, g)
         region = (g >= 0.5) & (g >= owner)
         owner[region] = g[region]
+        owner_id[region] = i
         cls[region] = label_index[int(labels[i])]
         wsz[region] = g[region]
         sz[0][region] = math.log(max(x1 - x0, 1.0))
@@ -96,6 +99,11 @@ def make_targets(boxes: np.ndarray, labels: np.ndarray, ignore: np.ndarray, size
         off[1][region] = cy - gy[region]
         centre[jy, jx] = 1.0
         heat[jy, jx] = 1.0
+    # every object's cells share a weight of 1: a bucket owns hundreds of cells and a die one or
+    # two, and per-cell weights let big objects drown the size, offset and class losses of small ones
+    for i in np.unique(owner_id[owner_id >= 0]):
+        m = owner_id == i
+        wsz[m] /= wsz[m].sum()
     ign &= heat < 0.5
     return {"heat": heat, "cls": cls, "wsz": wsz, "size": sz, "off": off, "centre": centre, "ignore": ign}
 
