@@ -8,7 +8,7 @@ DEMO_ARGS ?=
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup test test-slow demo bench clean
+.PHONY: setup test test-slow demo bench vision clean
 
 setup: $(STAMP)
 
@@ -34,6 +34,14 @@ demo: setup
 
 bench: setup
 	$(PY) scripts/bench_sim.py --json out/bench_sim.json
+	$(PY) scripts/bench_emg.py --json out/bench_emg.json
+	$(PY) scripts/bench_vision.py --json out/bench_vision.json
+
+# trains the grasp-type detector; VISION_PRESET=paper is the one the mAP target is checked on
+# (about 50 min on 2 cores: 9,500 rendered frames, 8,000 training iterations)
+VISION_PRESET ?= quick
+vision: setup
+	$(PY) scripts/train_vision.py --preset $(VISION_PRESET) --out out/vision_$(VISION_PRESET)
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

@@ -5,8 +5,10 @@
 
 - detector inference latency per frame at the default input size (480 x 270), batch 1, one
   torch thread (p50 / p90 / p99 / mean over --frames calls, after warm-up): the network alone,
-  and network + decoding + NMS + gaze selection (what a real-time loop pays per frame);
-  target p50 <= 10 ms;
+  and network + decoding + NMS + gaze selection (what a real-time loop pays per frame), in the
+  --precision given (default auto: bfloat16 where the CPU computes it natively, AVX-512 BF16 or
+  AMX, else float32), plus the network alone in both float32 and bfloat16;
+  target p50 <= 10 ms for the latter (printed as the ratio target / measured);
 - training throughput: images per second of training steps (forward, loss, backward, AdamW) on
   batches of the training crops, bfloat16 autocast, one thread, data already augmented (the
   loader runs in its own process);
@@ -36,6 +38,8 @@ def parse_args(argv=None):
     p.add_argument("--frames", type=int, default=200, help="inference calls to time (default 200)")
     p.add_argument("--train-steps", type=int, default=8, help="training steps to time (default 8)")
     p.add_argument("--samples", type=int, default=200, help="augmented samples to time (default 200)")
+    p.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto",
+                   help="inference precision timed end to end (default auto: bfloat16 where the CPU has it natively)")
     p.add_argument("--quick", action="store_true", help="small counts (a smoke test)")
     return p.parse_args(argv)
 
@@ -67,7 +71,7 @@ def main(argv=None) -> int:
     from intent.vision.augment import AugmentConfig
     from intent.vision.masks import foreground_mask
     from intent.vision.backgrounds import generate_backgrounds, load_backgrounds
-    from intent.vision.detector import Detector, DetectorConfig
+    from intent.vision.detector import Detector, DetectorConfig, native_bfloat16
     from intent.vision.evidence import evidence_from_detections
     from intent.vision.train import TARGET_KEYS, TrainConfig, TrainSamples, detection_loss
 
@@ -83,18 +87,24 @@ def main(argv=None) -> int:
         raise SystemExit(f"bench_vision: frames are {frames.size}, the detector takes {cfg.width} x {cfg.height}")
     images = [frames.images[i % len(frames)] for i in range(args.frames)]
 
-    # --- inference latency
-    net = det.inference_net()
-    x = det.to_tensor(images[:1])
-    with torch.inference_mode():
-        for _ in range(10):
-            net(x)
-        t_net = []
-        for im in images:
-            xi = det.to_tensor([im])
-            t = time.perf_counter()
-            net(xi)
-            t_net.append(time.perf_counter() - t)
+    # --- inference latency, in each precision (``auto`` is what Detector uses by default)
+    def network_ms(precision: str):
+        det.precision = precision
+        net = det.inference_net()
+        with torch.inference_mode():
+            for _ in range(10):
+                net(det.to_tensor(images[:1]).to(det.inference_dtype))
+            ts = []
+            for im in images:
+                xi = det.to_tensor([im]).to(det.inference_dtype)
+                t = time.perf_counter()
+                net(xi)
+                ts.append(time.perf_counter() - t)
+        return ts
+
+    t_net_precision = {p: network_ms(p) for p in ("float32", "bfloat16")}
+    det.precision = args.precision
+    t_net = network_ms(args.precision)
     for im in images[:5]:
         det.detect(im)
     t_full = []
@@ -150,8 +160,13 @@ def main(argv=None) -> int:
         "meta": run_metadata(args, torch_threads=torch.get_num_threads(), checkpoint=args.checkpoint),
         "input_size": [cfg.width, cfg.height],
         "parameters": int(sum(p.numel() for p in det.net.parameters())),
-        "inference": {"network": stats_ms(t_net), "detect_nms_and_evidence": stats_ms(t_full),
-                      "target_p50_ms": 10.0, "meets_target": bool(np.percentile(t_net, 50) * 1000 <= 10.0),
+        "inference": {"precision": args.precision, "dtype": str(det.inference_dtype).replace("torch.", ""),
+                      "native_bfloat16": native_bfloat16(),
+                      "network": stats_ms(t_net), "detect_nms_and_evidence": stats_ms(t_full),
+                      "network_by_precision": {p: stats_ms(v) for p, v in t_net_precision.items()},
+                      # the target is on what a control loop pays per frame: network, decoding, NMS, gaze
+                      "target_p50_ms": 10.0, "target_ratio": float(10.0 / (np.percentile(t_full, 50) * 1000)),
+                      "meets_target": bool(np.percentile(t_full, 50) * 1000 <= 10.0),
                       "batch": 1, "threads": 1},
         "training": {"images_per_s": float(tcfg.batch * len(step_t) / sum(step_t)), "batch": tcfg.batch,
                      "crop": list(tcfg.crop), "bf16": True, "threads": 1, "steps": len(step_t)},
@@ -164,7 +179,7 @@ def main(argv=None) -> int:
     write_json(args.json, report)
     inf = report["inference"]
     print(f"inference p50 {inf['network']['p50_ms']:.2f} ms (network), {inf['detect_nms_and_evidence']['p50_ms']:.2f} ms "
-          f"with decoding and evidence; training {report['training']['images_per_s']:.0f} img/s; augmentation "
+          f"with decoding and evidence (target 10 ms: ratio {inf['target_ratio']:.2f}); training {report['training']['images_per_s']:.0f} img/s; augmentation "
           f"{report['augmentation']['samples_per_s']:.0f} samples/s -> {args.json}")
     return 0
 

@@ -64,7 +64,7 @@ def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def training_curve(history: Dict[str, Any], path: Path) -> None:
+def training_curve(history: Dict[str, Any], path: Path, test_map: float = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -81,8 +81,12 @@ def training_curve(history: Dict[str, Any], path: Path) -> None:
     ax[0].grid(alpha=0.3)
     if history["val_iteration"]:
         ax[1].plot(history["val_iteration"], history["val_map"], "o-", label="validation (training trials)")
+    if test_map is not None and it:
+        ax[1].plot([it[-1]], [test_map], "*", ms=12, color="C3", label=f"test trials {test_map:.3f}")
     ax[1].axhline(0.8497, color="gray", ls="--", lw=1, label="paper test mAP 84.97%")
     ax[1].set_ylim(0, 1)
+    if it:
+        ax[1].set_xlim(0, it[-1] * 1.04)
     ax[1].set_xlabel("iteration")
     ax[1].set_ylabel("mAP@0.5")
     ax[1].legend(fontsize=8, loc="lower right")
@@ -204,7 +208,9 @@ def main(argv=None) -> int:
     tcfg = TrainConfig(iterations=args.iterations or iterations, batch=batch, seed=args.seed, threads=args.threads,
                        bf16=not args.no_bf16, augment=aug)
     w, h = train_set.size
-    det = Detector(DetectorConfig(width=w, height=h))
+    # reports are computed in float32 so that they do not depend on the CPU's bfloat16 support
+    # (bfloat16 inference, the default where it is native, moves mAP by about 0.0005)
+    det = Detector(DetectorConfig(width=w, height=h), precision="float32")
     n_params = sum(p.numel() for p in det.net.parameters())
     log(f"training {tcfg.iterations} iterations x {tcfg.batch} on {len(fit_set)} frames ({n_params} parameters)")
     t0 = time.perf_counter()
@@ -221,7 +227,7 @@ def main(argv=None) -> int:
     det.meta = {"preset": args.preset, "seed": args.seed, "trained_iterations": tcfg.iterations,
                 "test_map": m["map"], "version": 1, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     det.save(out / "detector.pt")
-    training_curve(history, out / "training_curve.png")
+    training_curve(history, out / "training_curve.png", m["map"])
     detections_figure(test_set, result, out / "detections.png", seed=args.seed)
     times["total_seconds"] = time.perf_counter() - t_start
     report = {

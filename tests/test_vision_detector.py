@@ -216,3 +216,17 @@ def test_targets_weight_every_object_equally():
     assert big.sum() > 20 * small.sum() > 0  # the big object owns far more cells ...
     np.testing.assert_allclose([t["wsz"][big].sum(), t["wsz"][small].sum()], [1.0, 1.0], rtol=1e-5)  # ... same weight
     assert t["wsz"][~(big | small)].sum() == 0
+
+
+def test_bfloat16_inference_is_close_to_float32(det):
+    imgs = images(2, det.config, seed=3)
+    det.precision = "float32"
+    ref = det.raw(imgs)
+    det.precision = "bfloat16"
+    out = det.raw(imgs)
+    assert out.dtype == torch.float32 and out.shape == ref.shape
+    assert float((out - ref).abs().max()) < 0.05 * float(ref.abs().max()) + 0.05
+    det.precision = "auto"
+    assert det.inference_dtype in (torch.float32, torch.bfloat16)
+    with pytest.raises(DetectorError, match="precision must be one of"):
+        det.precision = "float16"

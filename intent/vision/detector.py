@@ -180,15 +180,48 @@ def fuse_bn(net: nn.Module) -> nn.Module:
     return net
 
 
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def native_bfloat16() -> bool:
+    """Whether this CPU computes bfloat16 natively (AVX-512 BF16 or AMX): there bfloat16 inference
+    is about twice as fast; elsewhere it is emulated and slower than float32."""
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # a torch without these probes: assume not
+        return False
+
+
 class Detector:
-    """The detector: network, configuration, pre- and post-processing, checkpoints."""
+    """The detector: network, configuration, pre- and post-processing, checkpoints.
+
+    ``precision`` of inference: ``float32``, ``bfloat16`` or ``auto`` (bfloat16 where the CPU has
+    native bfloat16 arithmetic, else float32); training is unaffected (it uses autocast)."""
 
     def __init__(self, config: Optional[DetectorConfig] = None, net: Optional[DetectorNet] = None,
-                 meta: Optional[Dict[str, Any]] = None):
+                 meta: Optional[Dict[str, Any]] = None, precision: str = "auto"):
         self.config = config or DetectorConfig()
         self.net = net or DetectorNet(self.config)
         self.meta: Dict[str, Any] = dict(meta or {})
         self._infer: Optional[nn.Module] = None
+        self.precision = precision
+
+    @property
+    def precision(self) -> str:
+        return self._precision
+
+    @precision.setter
+    def precision(self, value: str) -> None:
+        if value not in PRECISIONS:
+            raise DetectorError(f"precision must be one of {PRECISIONS}, got {value!r}")
+        self._precision = value
+        self._infer = None
+
+    @property
+    def inference_dtype(self) -> torch.dtype:
+        if self._precision == "auto":
+            return torch.bfloat16 if native_bfloat16() else torch.float32
+        return torch.bfloat16 if self._precision == "bfloat16" else torch.float32
 
     # --- input ---------------------------------------------------------------------------
     def check_image(self, image: Any, what: str = "image") -> np.ndarray:
@@ -224,7 +257,7 @@ class Detector:
 
             net = copy.deepcopy(self.net).eval()
             # channels-last runs the convolutions about twice as fast on CPUs (oneDNN)
-            self._infer = fuse_bn(net).to(memory_format=torch.channels_last)
+            self._infer = fuse_bn(net).to(dtype=self.inference_dtype, memory_format=torch.channels_last)
         return self._infer
 
     def invalidate(self) -> None:
@@ -232,7 +265,8 @@ class Detector:
 
     def raw(self, images: Sequence[np.ndarray]) -> torch.Tensor:
         with torch.inference_mode():
-            return self.inference_net()(self.to_tensor(images))
+            net = self.inference_net()
+            return net(self.to_tensor(images).to(self.inference_dtype)).float()
 
     def detect(self, image: np.ndarray, score_threshold: float = 0.1, iou_threshold: float = 0.5,
                max_detections: int = 50) -> Detections:
@@ -265,7 +299,7 @@ class Detector:
         return Path(path)
 
     @classmethod
-    def load(cls, path: PathLike) -> "Detector":
+    def load(cls, path: PathLike, precision: str = "auto") -> "Detector":
         path = Path(path)
         src = str(path)
         if not path.is_file():
@@ -275,7 +309,9 @@ class Detector:
         except Exception as e:  # corrupt zip, truncated file, pickled code refused by weights_only
             raise DetectorError(f"{src}: not a readable detector checkpoint ({type(e).__name__}: "
                                 f"{str(e).splitlines()[0] if str(e) else ''})") from None
-        return cls.from_state(ck, src)
+        det = cls.from_state(ck, src)
+        det.precision = precision
+        return det
 
     @classmethod
     def from_state(cls, ck: Any, src: str = "<state>") -> "Detector":

@@ -324,11 +324,14 @@ def evaluate(detector: Detector, frames: FrameSet, min_gt_pixels: int = 8,
     size = frames.size
     correct = np.zeros(len(frames), bool)
     reasons: Dict[str, int] = {}
+    reasons_per_phase: Dict[str, Dict[str, int]] = {c: {} for c in PHASE_COLUMNS}
     chosen: List[int] = []
     picked_target = np.zeros(len(frames), bool)
     for i, d in enumerate(dets):
         ev = evidence_from_detections(d, frames.gaze_xy[i], float(frames.gaze_confidence[i]), size, evidence)
         reasons[ev.reason] = reasons.get(ev.reason, 0) + 1
+        per = reasons_per_phase[PHASE_COLUMNS[int(frames.column[i])]]
+        per[ev.reason] = per.get(ev.reason, 0) + 1
         chosen.append(ev.box_index)
         correct[i] = (not ev.missing) and ev.label == int(frames.target_label[i])
         tb = frames.target_box(i)
@@ -339,6 +342,10 @@ def evaluate(detector: Detector, frames: FrameSet, min_gt_pixels: int = 8,
         "map": m.as_dict(),
         "accuracy_per_phase": per_phase,
         "evidence_reasons": reasons,
+        "evidence_reasons_per_phase": reasons_per_phase,
+        "target_selected_per_phase": {c: (float(picked_target[frames.column == k].mean())
+                                          if (frames.column == k).any() else None)
+                                      for k, c in enumerate(PHASE_COLUMNS)},
         "frames": len(frames),
         "frames_per_phase": {c: int((frames.column == k).sum()) for k, c in enumerate(PHASE_COLUMNS)},
         "target_selected_fraction": float(picked_target.mean()) if len(frames) else None,
