@@ -160,6 +160,14 @@ def test_train_and_bench_scripts_smoke(tmp_path):
 
     det = Detector.load(out / "detector.pt")
     assert det.meta["preset"] == "tiny" and (det.config.width, det.config.height) == (320, 180)
+    ev = tmp_path / "eval.json"  # evaluation alone reuses the cached test frames and reproduces the report
+    assert load_script("evaluate_vision").main([str(out / "detector.pt"), "--preset", "tiny", "--objects", "die",
+                                                "marker", "--data", str(out / "data"), "--workers", "1",
+                                                "--json", str(ev)]) == 0
+    e = json.loads(ev.read_text())["test"]
+    assert e["map"] == pytest.approx(t["map"], abs=1e-9) and e["accuracy_per_phase"] == t["accuracy_per_phase"]
+    assert set(e["evidence_reasons_per_phase"]) == {"rest_pre", "reach", "grasp", "return", "rest_post"}
+    assert (tmp_path / "eval_detections.png").stat().st_size > 100
     bench = tmp_path / "bench.json"
     assert load_script("bench_vision").main(["--quick", "--json", str(bench), "--checkpoint",
                                              str(out / "detector.pt")]) == 0
