@@ -9,7 +9,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Dict
+from typing import Any, Dict, Iterable
 
 # scripts/ run as files: make the repository's packages importable without installation
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,3 +78,16 @@ def run_metadata(args: Any = None, **extra: Any) -> Dict[str, Any]:
         meta["options"] = {k: v for k, v in vars(args).items()}
     meta.update(extra)
     return meta
+
+
+def source_fingerprint(paths: Iterable[str]) -> str:
+    """SHA-256 over repository files (paths relative to the root; a missing file counts as
+    empty): the part of a cache key that says which code made the cached data."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for rel in paths:
+        p = ROOT / rel
+        h.update(rel.encode())
+        h.update(p.read_bytes() if p.is_file() else b"")
+    return h.hexdigest()

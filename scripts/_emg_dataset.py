@@ -18,7 +18,6 @@ the requested generation is complete and is reused as is.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 from pathlib import Path
@@ -28,7 +27,7 @@ import numpy as np
 
 # glue between the generator (sim) and the recording format (intent): it lives with the
 # scripts, since sim may import nothing of intent but the taxonomy
-import _common  # noqa: F401  (repository root on sys.path)
+import _common  # repository root on sys.path; source fingerprints
 from intent.emg.atomic import write_json
 from intent.emg.dataset import Recording, write_recording
 from intent.taxonomy import GRASP_LABELS, GRASP_NAMES
@@ -46,13 +45,7 @@ _SOURCES = ("sim/emg.py", "sim/emg_model.py", "scripts/_emg_dataset.py", "sim/mo
 
 def source_fingerprint() -> str:
     """SHA-256 over the files in ``_SOURCES`` (missing files count as empty)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for rel in _SOURCES:
-        path = root / rel
-        h.update(rel.encode())
-        h.update(path.read_bytes() if path.is_file() else b"")
-    return h.hexdigest()
+    return _common.source_fingerprint(_SOURCES)
 
 
 def subject_id(index: int) -> str:

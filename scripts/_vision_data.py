@@ -16,7 +16,6 @@ A frame set file whose stored key (preset, seed, source fingerprint) matches is 
 
 from __future__ import annotations
 
-import hashlib
 import multiprocessing as mp
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-import _common  # noqa: F401  (repository root on sys.path, MUJOCO_GL)
+import _common  # repository root on sys.path, MUJOCO_GL; source fingerprints
 
 GENERATOR_VERSION = 1  # bump when this file changes what is rendered for the same preset and seed
 #: what the frames depend on besides preset and seed; hashed into the cache key
@@ -63,13 +62,8 @@ DATA_PRESETS = {
 
 
 def source_fingerprint() -> str:
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for rel in _SOURCES:
-        p = root / rel
-        h.update(rel.encode())
-        h.update(p.read_bytes() if p.is_file() else b"")
-    return h.hexdigest()
+    """SHA-256 over the files in ``_SOURCES`` (missing files count as empty)."""
+    return _common.source_fingerprint(_SOURCES)
 
 
 def trial_keys(preset: DataPreset, seed: int, split: str) -> List[Tuple[int, str, int, int]]:
