@@ -210,7 +210,7 @@ def main(argv=None) -> int:
     w, h = train_set.size
     # reports are computed in float32 so that they do not depend on the CPU's bfloat16 support
     # (bfloat16 inference, the default where it is native, moves mAP by about 0.0005)
-    det = Detector(DetectorConfig(width=w, height=h), precision="float32")
+    det = Detector(DetectorConfig(width=w, height=h), precision="float32", seed=args.seed)
     n_params = sum(p.numel() for p in det.net.parameters())
     log(f"training {tcfg.iterations} iterations x {tcfg.batch} on {len(fit_set)} frames ({n_params} parameters)")
     t0 = time.perf_counter()

@@ -160,6 +160,21 @@ def test_train_and_bench_scripts_smoke(tmp_path):
 
     det = Detector.load(out / "detector.pt")
     assert det.meta["preset"] == "tiny" and (det.config.width, det.config.height) == (320, 180)
+    # same frames, config and seed: the same weights (samples are functions of (seed, index))
+    import torch
+
+    from intent.vision.detector import DetectorConfig
+    from intent.vision.train import TrainConfig, train
+
+    fs = FrameSet.load(out / "data" / "train.npz")
+    small = DetectorConfig(width=fs.size[0], height=fs.size[1], channels=(4, 6, 8, 8), neck=8)
+    states = []
+    for workers in (0, 1):
+        torch.manual_seed(123 + workers)  # the global generator must not matter
+        d = Detector(small, seed=7)
+        train(d, fs, TrainConfig(iterations=2, batch=4, seed=5, workers=workers, bf16=False), None, log=lambda m: None)
+        states.append(d.net.state_dict())
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
     ev = tmp_path / "eval.json"  # evaluation alone reuses the cached test frames and reproduces the report
     assert load_script("evaluate_vision").main([str(out / "detector.pt"), "--preset", "tiny", "--objects", "die",
                                                 "marker", "--data", str(out / "data"), "--workers", "1",

@@ -230,3 +230,17 @@ def test_bfloat16_inference_is_close_to_float32(det):
     assert det.inference_dtype in (torch.float32, torch.bfloat16)
     with pytest.raises(DetectorError, match="precision must be one of"):
         det.precision = "float16"
+
+
+def test_initial_weights_follow_the_seed_not_the_global_generator():
+    torch.manual_seed(1)
+    a = DetectorNet(SMALL, seed=3).state_dict()
+    state = torch.random.get_rng_state()
+    torch.manual_seed(2)
+    b = DetectorNet(SMALL, seed=3).state_dict()
+    c = DetectorNet(SMALL, seed=4).state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+    torch.manual_seed(1)
+    DetectorNet(SMALL, seed=3)
+    assert torch.equal(torch.random.get_rng_state(), state)  # the global generator was not advanced

@@ -93,10 +93,16 @@ def _cbr(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Sequential:
 class DetectorNet(nn.Module):
     """Backbone + neck + head; ``forward`` takes (B, 3, H, W) floats in [0, 1] (H, W multiples of
     16) and returns (B, 5 + C, H/4, W/4): heatmap logit, log w, log h, centre offset x, y (in cells,
-    from the cell's top-left corner), class logits."""
+    from the cell's top-left corner), class logits.  The initial weights are a function of
+    ``seed`` (drawn under a forked torch RNG: the global generator is neither used nor changed)."""
 
-    def __init__(self, config: DetectorConfig):
+    def __init__(self, config: DetectorConfig, seed: int = 0):
         super().__init__()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            self._build(config)
+
+    def _build(self, config: DetectorConfig) -> None:
         c1, c2, c3, c4 = config.channels
         n = config.neck
         self.stem = _cbr(3, c1, 2)
@@ -196,12 +202,13 @@ class Detector:
     """The detector: network, configuration, pre- and post-processing, checkpoints.
 
     ``precision`` of inference: ``float32``, ``bfloat16`` or ``auto`` (bfloat16 where the CPU has
-    native bfloat16 arithmetic, else float32); training is unaffected (it uses autocast)."""
+    native bfloat16 arithmetic, else float32); training is unaffected (it uses autocast).
+    ``seed``: of the initial weights of a new network."""
 
     def __init__(self, config: Optional[DetectorConfig] = None, net: Optional[DetectorNet] = None,
-                 meta: Optional[Dict[str, Any]] = None, precision: str = "auto"):
+                 meta: Optional[Dict[str, Any]] = None, precision: str = "auto", seed: int = 0):
         self.config = config or DetectorConfig()
-        self.net = net or DetectorNet(self.config)
+        self.net = net or DetectorNet(self.config, seed)
         self.meta: Dict[str, Any] = dict(meta or {})
         self._infer: Optional[nn.Module] = None
         self.precision = precision

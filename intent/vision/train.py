@@ -221,7 +221,6 @@ def train(detector: Detector, frames: FrameSet, config: TrainConfig = TrainConfi
     """Train ``detector`` in place on ``frames``; returns the history (losses, throughput, val mAP)."""
     import cv2
 
-    torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     cv2.setNumThreads(1)
     label_index = {lab: k for k, lab in enumerate(detector.config.labels)}
