@@ -362,12 +362,15 @@ def decode(out: torch.Tensor, config: DetectorConfig, score_threshold: float = 0
            max_detections: int = 50, pre_nms: int = 100) -> List[Detections]:
     """Network output (B, 5 + C, h, w) -> detections per image (peaks, boxes, NMS)."""
     out = out.float()
-    heat = torch.sigmoid(out[:, 0:1])
-    peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)
+    # peaks on the logits (the sigmoid is monotonic) of a contiguous copy: pooling the strided
+    # channel of a channels-last tensor costs more than the rest of the decoding
+    logit = out[:, 0:1].contiguous()
+    peaks = torch.where(F.max_pool2d(logit, 3, 1, 1) == logit, logit, torch.full_like(logit, -math.inf))
     B, _, h, w = out.shape
     flat = peaks.view(B, -1)
     k = min(pre_nms, flat.shape[1])
-    scores, idx = flat.topk(k, dim=1)
+    top, idx = flat.topk(k, dim=1)
+    scores = torch.sigmoid(top)
     res: List[Detections] = []
     W, H = config.width, config.height
     for b in range(B):
