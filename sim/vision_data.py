@@ -29,7 +29,7 @@ from sim import protocol
 from sim.catalog import ObjectSpec
 from sim.gaze import GazeSynth, GazeTrace
 from sim.protocol import Subject, rng_for, session_index
-from sim.render import Renderer
+from sim.render import Renderer, object_boxes
 from sim.scene import Scene
 from sim.trial import TrialOutcome, oracle_commands, random_colors, run_trial, setup_trial
 
@@ -180,14 +180,8 @@ class FrameRenderer:
             if k in wanted:
                 fr = self.renderer.render(rgb=True, segmentation=True)
                 ent = entity_of[self.renderer.labels.entities(fr.segmentation)]
-                boxes = {}
-                counts = np.bincount(ent.ravel(), minlength=OBJECT0 + len(names))
-                for i, n in enumerate(names):
-                    if counts[OBJECT0 + i] == 0:
-                        continue
-                    vv, uu = np.nonzero(ent == OBJECT0 + i)
-                    boxes[n] = ((int(uu.min()), int(vv.min()), int(uu.max()) + 1, int(vv.max()) + 1),
-                                int(counts[OBJECT0 + i]))
+                boxes = {n: (b.box, b.pixels) for n, b in object_boxes(fr.segmentation, self.renderer.labels,
+                                                                        names).items()}
                 t = k * mo.dt
                 gi = int(gaze.index_at(t))
                 frames.append(FrameSample(fr.rgb, ent, names, labels, boxes, spec.name, k, t, int(mo.phase[k]),
