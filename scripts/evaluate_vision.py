@@ -20,7 +20,7 @@ from pathlib import Path
 
 import _common  # noqa: F401  (repository root on sys.path, MUJOCO_GL)
 from _common import run_metadata, write_json
-from train_vision import TRAIN_PRESETS, detections_figure, log, public
+from train_vision import TRAIN_PRESETS, detections_figure, log, test_report
 
 
 def parse_args(argv=None):
@@ -68,9 +68,7 @@ def main(argv=None) -> int:
         "meta": run_metadata(args, torch_threads=torch.get_num_threads()),
         "checkpoint": {"path": str(args.checkpoint), "meta": det.meta, "config": det.config.to_dict()},
         "data": {"preset": preset.as_dict(), "frames": len(test_set), "boxes": int(len(test_set.boxes))},
-        "test": {"map": m["map"], "paper_map": 0.8497, "ap_per_class": m["ap"], "n_ground_truth": m["n_ground_truth"],
-                 "accuracy_per_phase": result["accuracy_per_phase"],
-                 **{k: v for k, v in public(result).items() if k not in ("map", "accuracy_per_phase")}},
+        "test": test_report(result),
         "seconds": time.perf_counter() - t0,
         "files": {"detections": png.name},
     }

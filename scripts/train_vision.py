@@ -39,6 +39,9 @@ TRAIN_PRESETS = {
     "paper": ("paper", 8000, 32, 2000),
 }
 DEFAULT_BACKGROUNDS = _common.ROOT / "out" / "backgrounds"
+PAPER_MAP = 0.8497
+PAPER_VISION_ACCURACY_PER_PHASE = {"rest_pre": 0.9069, "reach": 0.805, "grasp": 0.6622, "return": 0.7405,
+                                   "rest_post": 0.8859, "total": 0.8146}
 
 
 def parse_args(argv=None):
@@ -83,7 +86,7 @@ def training_curve(history: Dict[str, Any], path: Path, test_map: float = None) 
         ax[1].plot(history["val_iteration"], history["val_map"], "o-", label="validation (training trials)")
     if test_map is not None and it:
         ax[1].plot([it[-1]], [test_map], "*", ms=12, color="C3", label=f"test trials {test_map:.3f}")
-    ax[1].axhline(0.8497, color="gray", ls="--", lw=1, label="paper test mAP 84.97%")
+    ax[1].axhline(PAPER_MAP, color="gray", ls="--", lw=1, label=f"paper test mAP {PAPER_MAP:.2%}")
     ax[1].set_ylim(0, 1)
     if it:
         ax[1].set_xlim(0, it[-1] * 1.04)
@@ -153,6 +156,16 @@ def detections_figure(frames, result, path: Path, n: int = 12, seed: int = 0) ->
 
 def public(result: Dict[str, Any]) -> Dict[str, Any]:
     return {k: v for k, v in result.items() if not k.startswith("_")}
+
+
+def test_report(result: Dict[str, Any]) -> Dict[str, Any]:
+    """The ``test`` section of a report from :func:`intent.vision.train.evaluate`'s result, with
+    the paper's numbers beside ours."""
+    m = result["map"]
+    return {"map": m["map"], "paper_map": PAPER_MAP, "ap_per_class": m["ap"], "n_ground_truth": m["n_ground_truth"],
+            "iou_threshold": m["iou_threshold"], "accuracy_per_phase": result["accuracy_per_phase"],
+            "paper_vision_accuracy_per_phase": PAPER_VISION_ACCURACY_PER_PHASE,
+            **{k: v for k, v in public(result).items() if k not in ("map", "accuracy_per_phase")}}
 
 
 def main(argv=None) -> int:
@@ -243,12 +256,7 @@ def main(argv=None) -> int:
                      "images_per_s": history["train_images_per_s"], "images": history["train_images"],
                      "curve": {k: history[k] for k in ("iteration", "loss", "heat", "size", "offset", "class", "lr",
                                                        "images_per_s", "val_iteration", "val_map")}},
-        "test": {"map": m["map"], "paper_map": 0.8497, "ap_per_class": m["ap"], "n_ground_truth": m["n_ground_truth"],
-                 "iou_threshold": m["iou_threshold"], "min_gt_pixels": 8,
-                 "accuracy_per_phase": result["accuracy_per_phase"],
-                 "paper_vision_accuracy_per_phase": {"rest_pre": 0.9069, "reach": 0.805, "grasp": 0.6622,
-                                                     "return": 0.7405, "rest_post": 0.8859, "total": 0.8146},
-                 **{k: v for k, v in public(result).items() if k not in ("map", "accuracy_per_phase")}},
+        "test": test_report(result),
         "times": times,
         "files": {"checkpoint": "detector.pt", "training_curve": "training_curve.png", "detections": "detections.png"},
     }

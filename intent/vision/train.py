@@ -340,6 +340,7 @@ def evaluate(detector: Detector, frames: FrameSet, min_gt_pixels: int = 8,
     return {
         "map": m.as_dict(),
         "accuracy_per_phase": per_phase,
+        "min_gt_pixels": min_gt_pixels,
         "evidence_reasons": reasons,
         "evidence_reasons_per_phase": reasons_per_phase,
         "target_selected_per_phase": {c: (float(picked_target[frames.column == k].mean())
