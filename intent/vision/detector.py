@@ -211,6 +211,7 @@ class Detector:
         self.net = net or DetectorNet(self.config, seed)
         self.meta: Dict[str, Any] = dict(meta or {})
         self._infer: Optional[nn.Module] = None
+        self._infer_dtype = torch.float32  # the dtype _infer was made in
         self.precision = precision
 
     @property
@@ -264,7 +265,8 @@ class Detector:
 
             net = copy.deepcopy(self.net).eval()
             # channels-last runs the convolutions about twice as fast on CPUs (oneDNN)
-            self._infer = fuse_bn(net).to(dtype=self.inference_dtype, memory_format=torch.channels_last)
+            self._infer_dtype = self.inference_dtype  # resolved once per network, not per frame
+            self._infer = fuse_bn(net).to(dtype=self._infer_dtype, memory_format=torch.channels_last)
         return self._infer
 
     def invalidate(self) -> None:
@@ -273,7 +275,7 @@ class Detector:
     def raw(self, images: Sequence[np.ndarray]) -> torch.Tensor:
         with torch.inference_mode():
             net = self.inference_net()
-            return net(self.to_tensor(images).to(self.inference_dtype)).float()
+            return net(self.to_tensor(images).to(self._infer_dtype)).float()
 
     def detect(self, image: np.ndarray, score_threshold: float = 0.1, iou_threshold: float = 0.5,
                max_detections: int = 50) -> Detections:
