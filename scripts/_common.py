@@ -91,3 +91,18 @@ def source_fingerprint(paths: Iterable[str]) -> str:
         h.update(rel.encode())
         h.update(p.read_bytes() if p.is_file() else b"")
     return h.hexdigest()
+
+
+def call_reporting_warnings(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)``, with the warnings it raises printed once each through
+    ``tqdm.write`` (to stderr) so that they neither break a progress bar nor get lost."""
+    import warnings
+
+    from tqdm import tqdm
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = fn(*args, **kwargs)
+    for w in caught:
+        tqdm.write(f"warning: {w.message}", file=sys.stderr)
+    return out

@@ -7,21 +7,20 @@ import json
 import math
 import sys
 import time
-import warnings
 from pathlib import Path
 from typing import Any, Dict, List
 
 import numpy as np
 
 import _common  # noqa: F401  (paths, GL backend)
-from _common import run_metadata
+from _common import call_reporting_warnings, run_metadata
 
 from intent.emg import figures, timecourse as tc
 from intent.emg.atomic import write_json
 from intent.emg.classifier import ForestParams
 from intent.emg.dataset import EmgDataset, RecordingError, read_recording
 from intent.emg.evaluation import EvalSettings, prepare_subject
-from intent.taxonomy import GRASP_LABELS, N_CLASSES, PHASE_COLUMNS
+from intent.taxonomy import GRASP_LABELS, PHASE_COLUMNS
 from sim import protocol
 from sim.catalog import Catalog
 from sim.emg import PRESETS, EmgSynthConfig
@@ -140,11 +139,7 @@ def run_synthetic(args) -> int:
     try:
         for si, sid in enumerate(sids):
             bar.set_postfix_str(f"{sid}: GGS")
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                data = prepare_subject(ds, sid, settings, progress=lambda: bar.update(1))
-            for w in caught:
-                tqdm.write(f"warning: {w.message}", file=sys.stderr)
+            data = call_reporting_warnings(prepare_subject, ds, sid, settings, progress=lambda: bar.update(1))
             fs, step_s = data.config.fs, data.config.step_samples / data.config.fs
             bar.set_postfix_str(f"{sid}: 4/2 split")
             trials, info = tc.fit_predict(data, lambda t: str(Path(t.source).resolve()) in test_files, settings,
@@ -280,7 +275,7 @@ def run_synthetic(args) -> int:
     print(f"\ngrasp-label probability first exceeds rest at {fe:.0f} ms from grasp onset "
           f"({fr:+.0f} ms from the mean reach onset at {pooled['mean_boundaries_ms']['reach']:.0f} ms)"
           if fe is not None else "\ngrasp-label probability never exceeds rest")
-    print(f"\ninter-subject (folds by repetition; GGS truth as in the paper / true phases)")
+    print("\ninter-subject (folds by repetition; GGS truth as in the paper / true phases)")
     for s in sids:
         fl = inter[s]["folds"]
         print(f"  {s}: motion " + " ".join(f"{100 * f['phase_acc_ggs']:5.1f}" for f in fl)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import _common  # noqa: F401  (repository root on sys.path, MUJOCO_GL)
 from _common import run_metadata, write_json

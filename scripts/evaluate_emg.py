@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 from pathlib import Path
 from typing import List, Optional
 
 import numpy as np
 
+from _common import call_reporting_warnings
 from intent.emg.atomic import atomic_path, write_json
 from intent.emg.classifier import ForestParams
 from intent.emg.dataset import EmgDataset, RecordingError
@@ -145,11 +145,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         results = {}
         for subject in subjects:
             bar.set_postfix_str(f"subject {subject}: GGS")
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                data = prepare_subject(ds, subject, settings, progress=lambda: bar.update(1))
-            for w in caught:
-                tqdm.write(f"warning: {w.message}", file=sys.stderr)
+            data = call_reporting_warnings(prepare_subject, ds, subject, settings, progress=lambda: bar.update(1))
             folds = []
             for f in range(args.folds):
                 bar.set_postfix_str(f"subject {subject}: fold {f + 1}/{args.folds}")
