@@ -40,7 +40,7 @@ from typing import Dict, List, Optional, Tuple  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import signal  # noqa: E402
 
-from intent.emg.atomic import write_json  # noqa: E402
+from intent.fileio import write_json  # noqa: E402
 from intent.emg.classifier import ForestParams, package_versions, save_model, train_emg_model  # noqa: E402
 from intent.emg.config import EmgConfig  # noqa: E402
 from intent.emg.features import label_windows, recording_features, window_features  # noqa: E402

@@ -29,7 +29,7 @@ import sys
 import time
 
 import _common  # noqa: F401  (sets up paths and the GL backend)
-from _common import run_metadata, write_json
+from intent.fileio import run_metadata, write_json
 
 TARGET_STEPS_PER_S = 10_000.0  # 20x real time at 2 ms steps
 TARGET_CLOSED_LOOP_RT = 2.0  # x real time, 16 steps + one 128 px frame per 32 ms

@@ -27,7 +27,8 @@ import sys
 import time
 
 import _common  # noqa: F401  (repository root on sys.path, MUJOCO_GL)
-from _common import run_metadata, write_json
+from envs.sources import REPO_ROOT
+from intent.fileio import run_metadata, write_json
 
 
 def parse_args(argv=None):
@@ -53,7 +54,7 @@ def stats_ms(ts):
 
 def sample_frames(width: int):
     """A small frame set rendered from a few trials at ``width`` (training-style: foreground masks too)."""
-    import _vision_data as vd
+    from envs import frame_sets as vd
 
     preset = vd.DataPreset(width=width, train_frames=6, objects=("water_bottle", "die", "basket", "marker", "bowl", "card_stand"))
     return vd.build_frame_set(preset, 0, "train", workers=1, keys=vd.trial_keys(preset, 0, "train")[::4])
@@ -115,8 +116,8 @@ def main(argv=None) -> int:
         t_full.append(time.perf_counter() - t)
 
     # --- augmentation throughput (one process)
-    generate_backgrounds(_common.ROOT / "out" / "backgrounds", 200, seed=0)
-    bgs = load_backgrounds(_common.ROOT / "out" / "backgrounds", frames.size, limit=50)
+    generate_backgrounds(REPO_ROOT / "out" / "backgrounds", 200, seed=0)
+    bgs = load_backgrounds(REPO_ROOT / "out" / "backgrounds", frames.size, limit=50)
     tcfg = TrainConfig()
     ds = TrainSamples(frames, tcfg, bgs, {lab: k for k, lab in enumerate(cfg.labels)}, 10 ** 6)
     for i in range(5):

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import _common  # noqa: F401  (sets up paths and the GL backend)
-from _common import run_metadata, save_figure, write_json
+from intent.fileio import run_metadata, save_figure, write_json
 
 
 def parse_args(argv=None):

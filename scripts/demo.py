@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Dict, List
 
 import _common  # noqa: F401  (sets up paths and the GL backend)
-from _common import run_metadata, save_figure, write_json
+from intent.fileio import run_metadata, save_figure, write_json
 
 FAMILY_COLORS = {"power": "#1f77b4", "intermediate": "#2ca02c", "precision": "#d62728"}
 
@@ -355,7 +355,7 @@ def main(argv=None) -> int:
                              "render": round(t_render, 1), "total": round(time.time() - t_start, 1)}
     report["run"] = run_metadata(args)
     write_json(out / "report.json", report)
-    from _common import atomic_write_bytes
+    from intent.fileio import atomic_write_bytes
 
     atomic_write_bytes(out / "report.md", markdown(report).encode())
 

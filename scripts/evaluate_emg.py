@@ -14,7 +14,7 @@ protocol), 'recorded' = the files' own label/phase arrays, 'auto' = recorded whe
 the subject has a phase array, else ggs.  See intent/emg/evaluation.py.
 
 Synthetic mode generates the data set from the simulator's EMG generator (sim/emg.py) first,
-one recording per trial of the protocol (scripts/_emg_dataset.py), then evaluates it like the paper:
+one recording per trial of the protocol (envs/emg_recordings.py), then evaluates it like the paper:
 
   scripts/evaluate_emg.py --synthetic --subjects 5 --out out/emg_synthetic
 
@@ -37,13 +37,14 @@ from typing import List, Optional
 
 import numpy as np
 
-from _common import call_reporting_warnings
-from intent.emg.atomic import atomic_path, write_json
+from envs.progress import call_reporting_warnings
+from intent.emg.figures import plot_confusion
+from intent.fileio import write_json
 from intent.emg.classifier import ForestParams
 from intent.emg.dataset import EmgDataset, RecordingError
 from intent.emg.evaluation import TRUTHS, EvalSettings, assemble_report, prepare_subject, run_fold, summarize_subject
 from intent.emg.ggs import DEFAULT_LAMBDA, DEFAULT_LAYOUT, PHASE_LAYOUTS
-from intent.taxonomy import GRASP_NAMES, N_CLASSES, PHASES
+from intent.taxonomy import N_CLASSES, PHASES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,36 +79,59 @@ def build_parser() -> argparse.ArgumentParser:
                    help="use only this many objects, spread over the grasp labels (default: all)")
     g.add_argument("--stand-in", type=int, default=54,
                    help="while the catalog has fewer objects or labels, pad it to this many objects covering all 13 "
-                        "labels with relabelled copies (scripts/_emg_dataset.stand_in_objects; 0: catalog as is)")
+                        "labels with relabelled copies (envs.emg_recordings.stand_in_objects; 0: catalog as is)")
     g.add_argument("--sessions", nargs="+", default=["cw", "ccw"], help="protocol sessions (default: both)")
     g.add_argument("--regenerate", action="store_true", help="regenerate even if --dataset-dir matches")
     return p
 
 
-def plot_confusion(path: Path, cm_gesture: np.ndarray, cm_phase: np.ndarray) -> None:
-    import matplotlib
+def _pct(x) -> str:
+    return f"{100 * x:5.1f}" if x is not None else "    -"
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(14, 7), gridspec_kw={"width_ratios": [3, 1.4]}, layout="constrained")
-    for ax, cm, names, title in ((axes[0], cm_gesture, GRASP_NAMES, "gesture"), (axes[1], cm_phase, PHASES, "motion phase")):
-        rows = cm.sum(axis=1, keepdims=True)
-        norm = np.divide(cm, rows, out=np.zeros(cm.shape), where=rows > 0)
-        im = ax.imshow(norm, vmin=0, vmax=1, cmap="Blues")
-        ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
-        ax.set_yticks(range(len(names)), names, fontsize=7)
-        ax.set_xlabel("predicted")
-        ax.set_ylabel("true")
-        ax.set_title(f"{title}\n(% of each true class, {int(cm.sum())} windows)")
-        for (i, j), v in np.ndenumerate(norm):
-            if v >= 0.005:
-                ax.text(j, i, f"{100 * v:.0f}", ha="center", va="center", fontsize=6,
-                        color="white" if v > 0.5 else "black")
-    fig.colorbar(im, ax=axes, shrink=0.6)
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
+def synthetic(args) -> int:
+    """--synthetic: run the study (envs.emg_study) and print its summary."""
+    from envs.emg_study import run_synthetic
+    from intent.emg.figures import PAPER_TABLE3_EMG
+    from intent.taxonomy import PHASE_COLUMNS
+
+    try:
+        r = run_synthetic(args)
+    except (RecordingError, ValueError) as exc:
+        print(f"evaluate_emg: error: {exc}", file=sys.stderr)
+        return 2
+    ps = r["protocol_split"]
+    acc, acc_ggs, pooled = ps["phase_accuracy"], ps["phase_accuracy_ggs_phases"], ps["time_course"]
+    cols = list(PHASE_COLUMNS) + ["total"]
+    print("\naccuracy per phase (%), protocol 4/2 split, all subjects' test windows")
+    print(f"{'':34}" + " ".join(f"{c:>9}" for c in cols))
+    rows = [("grasp label, true phases", acc["grasp_label"]), ("grasp label, GGS phases", acc_ggs["grasp_label"]),
+            ("14-class gesture, true phases", acc["gesture"])]
+    for name, row in rows:
+        print(f"{name:34}" + " ".join(f"{_pct(row[c]):>9}" for c in cols))
+    print(f"{'paper Table 3 (EMG)':34}" + " ".join(f"{PAPER_TABLE3_EMG[c]:9.1f}" for c in cols))
+    fe, fr = pooled["first_exceed_ms"], pooled["first_exceed_after_reach_onset_ms"]
+    print(f"\ngrasp-label probability first exceeds rest at {fe:.0f} ms from grasp onset "
+          f"({fr:+.0f} ms from the mean reach onset at {pooled['mean_boundaries_ms']['reach']:.0f} ms)"
+          if fe is not None else "\ngrasp-label probability never exceeds rest")
+    print("\ninter-subject (folds by repetition; GGS truth as in the paper / true phases)")
+    for s, rec in r["inter_subject"]["subjects"].items():
+        fl = rec["folds"]
+        print(f"  {s}: motion " + " ".join(f"{100 * f['phase_acc_ggs']:5.1f}" for f in fl)
+              + f"  mean {100 * rec['mean']['phase_acc_ggs']:5.1f}   gesture "
+              + " ".join(f"{100 * f['gesture_acc_ggs']:5.1f}" for f in fl)
+              + f"  mean {100 * rec['mean']['gesture_acc_ggs']:5.1f}"
+              + f"   (true phases: motion {100 * rec['mean']['phase_acc_recorded']:5.1f}, "
+              f"gesture {100 * rec['mean']['gesture_acc_recorded']:5.1f})")
+    g = r["ggs"]
+    print(f"\nGGS median absolute boundary error vs true phases: {g['median_abs_ms']:.0f} ms over all boundaries ("
+          + ", ".join(f"{k} {v:.0f}" for k, v in g["per_boundary_median_abs_ms"].items() if v is not None)
+          + "); per subject " + ", ".join(f"{s} {v:.0f}" for s, v in g["per_subject_median_abs_ms"].items()
+                                          if v is not None))
+    t = r["timing_s"]
+    print(f"generation {t['generation']:.0f} s, evaluation {t['evaluation']:.0f} s; wrote {r['report_path']} and "
+          f"{len(r['figures'])} figures in {args.out}")
+    return 0
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -116,10 +140,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.synthetic:
         if args.dataset is not None:
             parser.error("give either DATASET or --synthetic, not both")
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from _emg_synthetic import run_synthetic
-
-        return run_synthetic(args)
+        return synthetic(args)
     if args.dataset is None or args.json is None:
         parser.error("DATASET and --json are required (or use --synthetic)")
     from tqdm import tqdm

@@ -19,7 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import _common  # noqa: F401  (repository root on sys.path, MUJOCO_GL)
-from _common import run_metadata, write_json
+from intent.fileio import run_metadata, write_json
 from train_vision import TRAIN_PRESETS, detections_figure, log, test_report
 
 
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
 
-    import _vision_data as vd
+    from envs import frame_sets as vd
     from intent.vision.detector import Detector, DetectorError
     from intent.vision.train import evaluate
 

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Dict, List
 
 import _common  # noqa: F401  (sets up paths and the GL backend)
-from _common import atomic_write_bytes, run_metadata, write_json
+from intent.fileio import atomic_write_bytes, run_metadata, write_json
 
 PHASES = (("reach_onset", "reach_onset", 0.0), ("grasp_onset", "grasp_onset", 0.0),
           ("lift+0.3s", "lift_onset", 0.3), ("placed", "placed", 0.0))

@@ -15,7 +15,7 @@ import argparse
 import sys
 from typing import List, Optional
 
-from intent.emg.atomic import write_json
+from intent.fileio import write_json
 from intent.emg.dataset import RecordingError, read_recording
 from intent.emg.ggs import DEFAULT_LAMBDA, DEFAULT_LAYOUT, PHASE_LAYOUTS, segment_trial
 

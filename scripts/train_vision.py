@@ -6,7 +6,7 @@
 
 Steps: render the frames of the protocol's training trials and of its test trials (the shared
 4/2 split; cached in DATA, default OUT/data, and reused when made with the same settings;
-scripts/_vision_data.py), make or load the copy-paste backgrounds (--backgrounds DIR: any folder
+envs/frame_sets.py), make or load the copy-paste backgrounds (--backgrounds DIR: any folder
 of photos; default: procedural indoor scenes generated once into out/backgrounds), train the
 detector from scratch on CPU (intent/vision/train.py), evaluate on the test frames.
 
@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import Any, Dict
 
 import _common  # noqa: F401  (repository root on sys.path, MUJOCO_GL)
-from _common import atomic_write_bytes, run_metadata, save_figure, write_json
+from envs.sources import REPO_ROOT
+from intent.fileio import atomic_write_bytes, run_metadata, save_figure, write_json
 
 TRAIN_PRESETS = {
     # name: (data preset, iterations, batch, validation every)
@@ -38,7 +39,7 @@ TRAIN_PRESETS = {
     "quick": ("quick", 1500, 24, 500),
     "paper": ("paper", 8000, 32, 2000),
 }
-DEFAULT_BACKGROUNDS = _common.ROOT / "out" / "backgrounds"
+DEFAULT_BACKGROUNDS = REPO_ROOT / "out" / "backgrounds"
 PAPER_MAP = 0.8497
 PAPER_VISION_ACCURACY_PER_PHASE = {"rest_pre": 0.9069, "reach": 0.805, "grasp": 0.6622, "return": 0.7405,
                                    "rest_post": 0.8859, "total": 0.8146}
@@ -173,7 +174,7 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    import _vision_data as vd
+    from envs import frame_sets as vd
     from intent.vision.augment import AugmentConfig
     from intent.vision.backgrounds import generate_backgrounds, load_backgrounds
     from intent.vision.detector import Detector, DetectorConfig

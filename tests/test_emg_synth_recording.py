@@ -1,11 +1,9 @@
-"""Synthetic sessions as recordings (scripts/_emg_dataset.py), the time-course evaluation
+"""Synthetic sessions as recordings (envs/emg_recordings.py), the time-course evaluation
 (intent/emg/timecourse.py) and ``scripts/evaluate_emg.py --synthetic`` on a tiny data set."""
 
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,8 +19,7 @@ from sim.emg import EmgSynthConfig
 from sim import protocol
 from sim.protocol import subjects
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from _emg_dataset import MANIFEST, load_manifest, stand_in_objects, write_dataset  # noqa: E402
+from envs.emg_recordings import MANIFEST, load_manifest, stand_in_objects, write_dataset
 
 SEED = 5
 

@@ -1,4 +1,4 @@
-"""Rendered training frames (sim/vision_data.py, scripts/_vision_data.py): boxes and labels from
+"""Rendered training frames (sim/vision_data.py, envs/frame_sets.py): boxes and labels from
 segmentation, distractors on unused cells, the hand in the picture during the grasp, only
 training trials in the training set, the frame-set file format; the vision scripts end to end."""
 
@@ -91,8 +91,7 @@ def scripts_path():
 
 
 def test_training_set_holds_training_trials_only():
-    scripts_path()
-    import _vision_data as vd
+    from envs import frame_sets as vd
 
     preset = vd.DataPreset(subjects=(0, 1), sessions=("cw", "ccw"), objects=NAMES)
     train, test = vd.trial_keys(preset, 0, "train"), vd.trial_keys(preset, 0, "test")
@@ -105,8 +104,7 @@ def test_training_set_holds_training_trials_only():
 
 
 def test_frame_set_round_trip_and_errors(tmp_path):
-    scripts_path()
-    import _vision_data as vd
+    from envs import frame_sets as vd
 
     preset = vd.DataPreset(train_frames=2, objects=("die", "marker"), distractors=1.0, max_distractors=1)
     keys = vd.trial_keys(preset, 0, "train")[:2]

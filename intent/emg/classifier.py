@@ -31,7 +31,7 @@ from sklearn.ensemble import ExtraTreesClassifier
 
 from intent.taxonomy import N_CLASSES, PHASE_IDS, PHASES, REST_LABEL
 
-from .atomic import atomic_path
+from intent.fileio import atomic_path
 from .config import EmgConfig
 from .features import feature_names
 from .preprocess import check_mvc

@@ -40,7 +40,7 @@ import numpy as np
 
 from intent.taxonomy import N_CLASSES, PHASES, label_id
 
-from .atomic import atomic_path
+from intent.fileio import atomic_path
 from .config import generic_channel_names
 
 FORMAT_VERSION = 1

@@ -11,9 +11,8 @@ from typing import Any, Dict, Mapping, Optional, Sequence
 
 import numpy as np
 
-from intent.taxonomy import PHASE_COLUMNS, PHASES
-
-from .atomic import atomic_path
+from intent.fileio import atomic_path
+from intent.taxonomy import GRASP_NAMES, PHASE_COLUMNS, PHASES
 
 #: The paper's EMG row of Table 3 (accuracy in %, grasp label, phases by GGS).
 PAPER_TABLE3_EMG: Dict[str, float] = {"rest_pre": 16.86, "reach": 81.64, "grasp": 78.66, "return": 45.41,
@@ -167,3 +166,24 @@ def plot_example_trial(emg: np.ndarray, fs: float, channels: Sequence[str], phas
     ax.legend(fontsize=7, loc="upper left", ncol=4)
     ax.set_title(title or "raw EMG of one trial")
     return save(fig, path)
+
+
+def plot_confusion(path: "str | Path", cm_gesture: np.ndarray, cm_phase: np.ndarray) -> Path:
+    """Row-normalised confusion matrices of the gesture and motion-phase classifiers."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(14, 7), gridspec_kw={"width_ratios": [3, 1.4]}, layout="constrained")
+    for ax, cm, names, title in ((axes[0], cm_gesture, GRASP_NAMES, "gesture"), (axes[1], cm_phase, PHASES, "motion phase")):
+        rows = cm.sum(axis=1, keepdims=True)
+        norm = np.divide(cm, rows, out=np.zeros(cm.shape), where=rows > 0)
+        im = ax.imshow(norm, vmin=0, vmax=1, cmap="Blues")
+        ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
+        ax.set_yticks(range(len(names)), names, fontsize=7)
+        ax.set_xlabel("predicted")
+        ax.set_ylabel("true")
+        ax.set_title(f"{title}\n(% of each true class, {int(cm.sum())} windows)")
+        for (i, j), v in np.ndenumerate(norm):
+            if v >= 0.005:
+                ax.text(j, i, f"{100 * v:.0f}", ha="center", va="center", fontsize=6,
+                        color="white" if v > 0.5 else "black")
+    fig.colorbar(im, ax=axes, shrink=0.6)
+    return save(fig, path, dpi=110)

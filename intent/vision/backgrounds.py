@@ -123,7 +123,7 @@ def generate_backgrounds(folder: PathLike, count: int = DEFAULT_COUNT, size: Tup
     ``bg_<seed>_<i>.png`` files are reused) and return their paths."""
     import cv2
 
-    from intent.emg.atomic import atomic_path
+    from intent.fileio import atomic_path
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -39,7 +39,7 @@ from typing import Any, Dict, List, Sequence, Union
 
 import numpy as np
 
-from intent.emg.atomic import atomic_path
+from intent.fileio import atomic_path
 from intent.taxonomy import GRASP_LABELS, PHASE_COLUMNS
 
 from .metrics import ImageTruth

@@ -301,7 +301,7 @@ class Detector:
         }
 
     def save(self, path: PathLike) -> Path:
-        from intent.emg.atomic import atomic_path
+        from intent.fileio import atomic_path
 
         with atomic_path(path, suffix=".pt") as tmp:
             torch.save(self.state(), tmp)

@@ -25,7 +25,7 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from intent.emg.atomic import atomic_path
+from intent.fileio import atomic_path
 
 PathLike = Union[str, Path]
 TIME_COLUMNS = ("gaze_timestamp", "timestamp")  # new exports first

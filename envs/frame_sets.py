@@ -1,6 +1,6 @@
 """Rendered frame sets for the vision module: physical trials of the protocol rendered by
 ``sim.vision_data`` and stored in the format of ``intent.vision.dataset`` (glue between sim and
-intent, so it lives with the scripts).
+intent, so it lives in ``envs``; rendering workers import it as installed code).
 
 Which trials: the protocol's shared 4/2 split (``sim.protocol.test_trials``, keyed by the
 object's catalog index): the training set holds frames of training trials only, the test set
@@ -23,9 +23,11 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-import _common  # repository root on sys.path, MUJOCO_GL; source fingerprints
+from envs import sources
 
-GENERATOR_VERSION = 1  # bump when this file changes what is rendered for the same preset and seed
+# bump when this file changes what is rendered for the same preset and seed; 2: moved from
+# scripts/_vision_data.py to envs/ (same frames; the fingerprint changed with the move)
+GENERATOR_VERSION = 2
 #: what the frames depend on besides preset and seed; hashed into the cache key
 _SOURCES = ("sim/vision_data.py", "sim/gaze.py", "sim/trial.py", "sim/motion.py",
             "sim/scene.py", "sim/render.py", "sim/hand.py", "sim/protocol.py", "intent/vision/masks.py",
@@ -63,7 +65,7 @@ DATA_PRESETS = {
 
 def source_fingerprint() -> str:
     """SHA-256 over the files in ``_SOURCES`` (missing files count as empty)."""
-    return _common.source_fingerprint(_SOURCES)
+    return sources.source_fingerprint(_SOURCES)
 
 
 def trial_keys(preset: DataPreset, seed: int, split: str) -> List[Tuple[int, str, int, int]]:

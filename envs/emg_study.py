@@ -1,30 +1,28 @@
-"""``scripts/evaluate_emg.py --synthetic``: generate a synthetic data set and evaluate the paper's
-EMG pipeline on it (Table 1, Table 3, Fig. 8, GGS boundary error).  See that script's help."""
+"""The synthetic EMG study behind ``scripts/evaluate_emg.py --synthetic``: generate a synthetic data
+set from the simulator's EMG generator and evaluate the paper's EMG pipeline on it (Table 1,
+Table 3, Fig. 8, GGS boundary error).  :func:`run_synthetic` takes that script's parsed options
+and returns the report it writes; the options are documented in the script's ``--help``."""
 
 from __future__ import annotations
 
 import json
-import math
-import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, List
 
 import numpy as np
 
-import _common  # noqa: F401  (paths, GL backend)
-from _common import call_reporting_warnings, run_metadata
-
+from envs.emg_recordings import stand_in_objects, subject_id, write_dataset
+from envs.progress import call_reporting_warnings
 from intent.emg import figures, timecourse as tc
-from intent.emg.atomic import write_json
+from intent.fileio import json_safe, run_metadata, write_json
 from intent.emg.classifier import ForestParams
-from intent.emg.dataset import EmgDataset, RecordingError, read_recording
+from intent.emg.dataset import EmgDataset, read_recording
 from intent.emg.evaluation import EvalSettings, prepare_subject
-from intent.taxonomy import GRASP_LABELS, PHASE_COLUMNS
+from intent.taxonomy import GRASP_LABELS
 from sim import protocol
 from sim.catalog import Catalog
 from sim.emg import PRESETS, EmgSynthConfig
-from _emg_dataset import stand_in_objects, subject_id, write_dataset
 
 
 def parse_overrides(items: List[str]) -> Dict[str, Any]:
@@ -55,58 +53,35 @@ def spread_objects(objects: List[Any], n: int) -> List[Any]:
     return out
 
 
-def _clean(obj: Any) -> Any:
-    """JSON-safe: numpy scalars to Python, NaN/inf to None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
-
-
-def _pct(x: Any) -> str:
-    return f"{100 * x:5.1f}" if x is not None else "    -"
-
-
-def run_synthetic(args) -> int:
+def run_synthetic(args) -> Dict[str, Any]:
+    """Generate (or reuse) the data set, evaluate, write the figures and ``report.json``; return
+    the report.  ``args``: the options of ``scripts/evaluate_emg.py --synthetic``.  Raises
+    ``ValueError`` / ``RecordingError`` with a message naming the bad option or file."""
     from tqdm import tqdm
 
     t_start = time.perf_counter()
-    try:
-        n_subjects = int(args.subjects[0]) if args.subjects else protocol.DEFAULT_N_SUBJECTS
-        if args.subjects and len(args.subjects) != 1:
-            raise ValueError("with --synthetic, --subjects takes one number (how many subjects)")
-        if args.preset not in PRESETS:
-            raise ValueError(f"unknown EMG preset {args.preset!r}; known presets: {', '.join(PRESETS)}")
-        config = EmgSynthConfig.preset(args.preset, **parse_overrides(args.emg))
-        for s in args.sessions:
-            protocol.check_session(s)
-        catalog = Catalog()
-        objects = list(catalog.objects)
-        if args.stand_in:
-            objects = stand_in_objects(objects, args.stand_in)
-        if args.objects is not None:
-            if args.objects < 1:
-                raise ValueError(f"--objects must be >= 1, got {args.objects}")
-            objects = spread_objects(objects, args.objects)
-        subjects = protocol.subjects(args.sim_seed, n_subjects)
-        settings = EvalSettings(
-            folds=args.folds, seed=args.seed, lam=args.lam, layout=args.layout, truth="recorded",
-            forest=ForestParams(n_estimators=args.n_estimators, max_depth=args.max_depth,
-                                min_samples_leaf=args.min_samples_leaf),
-        )
-    except (ValueError, RecordingError) as exc:
-        print(f"evaluate_emg: error: {exc}", file=sys.stderr)
-        return 2
+    n_subjects = int(args.subjects[0]) if args.subjects else protocol.DEFAULT_N_SUBJECTS
+    if args.subjects and len(args.subjects) != 1:
+        raise ValueError("with --synthetic, --subjects takes one number (how many subjects)")
+    if args.preset not in PRESETS:
+        raise ValueError(f"unknown EMG preset {args.preset!r}; known presets: {', '.join(PRESETS)}")
+    config = EmgSynthConfig.preset(args.preset, **parse_overrides(args.emg))
+    for s in args.sessions:
+        protocol.check_session(s)
+    catalog = Catalog()
+    objects = list(catalog.objects)
+    if args.stand_in:
+        objects = stand_in_objects(objects, args.stand_in)
+    if args.objects is not None:
+        if args.objects < 1:
+            raise ValueError(f"--objects must be >= 1, got {args.objects}")
+        objects = spread_objects(objects, args.objects)
+    subjects = protocol.subjects(args.sim_seed, n_subjects)
+    settings = EvalSettings(
+        folds=args.folds, seed=args.seed, lam=args.lam, layout=args.layout, truth="recorded",
+        forest=ForestParams(n_estimators=args.n_estimators, max_depth=args.max_depth,
+                            min_samples_leaf=args.min_samples_leaf),
+    )
     out = Path(args.out)
     data_dir = Path(args.dataset_dir) if args.dataset_dir else out / "dataset"
     json_path = Path(args.json) if args.json else out / "report.json"
@@ -178,11 +153,8 @@ def run_synthetic(args) -> int:
                 src = next(d for d in data.trials if d.source == t.source)
                 example = (t.source, src.breakpoints)
             del data
-    except (RecordingError, ValueError) as exc:
+    finally:
         bar.close()
-        print(f"evaluate_emg: error: {exc}", file=sys.stderr)
-        return 2
-    bar.close()
     eval_s = time.perf_counter() - t0
 
     # 3. pool, figures, report ----------------------------------------------------------------
@@ -210,12 +182,10 @@ def run_synthetic(args) -> int:
         table1, out / "emg_inter_subject.png",
         title="inter-subject accuracy, folds by repetition, GGS truth (paper Table 1)"))
     cm = tc.confusion(all_test)
-    from evaluate_emg import plot_confusion  # the DATASET mode's figure
-
     phase_cm = np.zeros((4, 4), dtype=np.int64)
     for t in all_test:
         np.add.at(phase_cm, (t.truth_phase.astype(np.int64), t.phase_proba.argmax(axis=1)), 1)
-    plot_confusion(out / "emg_confusion.png", cm, phase_cm)
+    figures.plot_confusion(out / "emg_confusion.png", cm, phase_cm)
     figs["confusion"] = str(out / "emg_confusion.png")
     if example is not None:
         rec = read_recording(example[0])
@@ -260,34 +230,7 @@ def run_synthetic(args) -> int:
         "figures": figs,
         "timing_s": {"generation": gen_s, "evaluation": eval_s, "total": time.perf_counter() - t_start},
     }
-    write_json(json_path, _clean(report))
-
-    # 4. print ----------------------------------------------------------------------------------
-    cols = list(PHASE_COLUMNS) + ["total"]
-    print("\naccuracy per phase (%), protocol 4/2 split, all subjects' test windows")
-    print(f"{'':34}" + " ".join(f"{c:>9}" for c in cols))
-    rows = [("grasp label, true phases", acc["grasp_label"]), ("grasp label, GGS phases", acc_ggs["grasp_label"]),
-            ("14-class gesture, true phases", acc["gesture"])]
-    for name, r in rows:
-        print(f"{name:34}" + " ".join(f"{_pct(r[c]):>9}" for c in cols))
-    print(f"{'paper Table 3 (EMG)':34}" + " ".join(f"{figures.PAPER_TABLE3_EMG[c]:9.1f}" for c in cols))
-    fe, fr = pooled["first_exceed_ms"], pooled["first_exceed_after_reach_onset_ms"]
-    print(f"\ngrasp-label probability first exceeds rest at {fe:.0f} ms from grasp onset "
-          f"({fr:+.0f} ms from the mean reach onset at {pooled['mean_boundaries_ms']['reach']:.0f} ms)"
-          if fe is not None else "\ngrasp-label probability never exceeds rest")
-    print("\ninter-subject (folds by repetition; GGS truth as in the paper / true phases)")
-    for s in sids:
-        fl = inter[s]["folds"]
-        print(f"  {s}: motion " + " ".join(f"{100 * f['phase_acc_ggs']:5.1f}" for f in fl)
-              + f"  mean {100 * inter[s]['mean']['phase_acc_ggs']:5.1f}   gesture "
-              + " ".join(f"{100 * f['gesture_acc_ggs']:5.1f}" for f in fl)
-              + f"  mean {100 * inter[s]['mean']['gesture_acc_ggs']:5.1f}"
-              + f"   (true phases: motion {100 * inter[s]['mean']['phase_acc_recorded']:5.1f}, "
-              f"gesture {100 * inter[s]['mean']['gesture_acc_recorded']:5.1f})")
-    g = ggs_summary
-    print(f"\nGGS median absolute boundary error vs true phases: {g['median_abs_ms']:.0f} ms over all boundaries ("
-          + ", ".join(f"{k} {v:.0f}" for k, v in g["per_boundary_median_abs_ms"].items() if v is not None)
-          + "); per subject " + ", ".join(f"{s} {v:.0f}" for s, v in g["per_subject_median_abs_ms"].items()
-                                          if v is not None))
-    print(f"generation {gen_s:.0f} s, evaluation {eval_s:.0f} s; wrote {json_path} and {len(figs)} figures in {out}")
-    return 0
+    report["report_path"] = str(json_path)
+    report = json_safe(report)
+    write_json(json_path, report)
+    return report

@@ -1,0 +1,126 @@
+"""Files written by graspfusion: atomic writes, JSON, figures and the metadata that reproduces a run.
+
+One helper for the whole project (``intent``, ``envs`` and the scripts all write through it).
+Every write goes to a temporary file in the target's folder and is then ``os.replace``-d onto
+the target, so a reader (or a crashed writer) never sees a half-written recording, model or
+report, and the rename stays on one file system.  ``intent`` owns it because it is the layer
+everything else may import (``sim`` writes no files).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, Iterator, Union
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: Packages whose versions every report records.
+RECORDED_PACKAGES = ("graspfusion", "mujoco", "dm-control", "numpy", "scipy", "scikit-learn", "torch",
+                     "opencv-python-headless", "gymnasium", "skops")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_path(path: PathLike, suffix: str = "") -> Iterator[Path]:
+    """Yield a temporary path to write to; on success it replaces ``path``, on error it is removed.
+
+    ``suffix`` is the temporary file's extension, for writers that insist on one (``np.savez``
+    appends ``.npz`` to names without it; matplotlib picks the format from the name).  The
+    file gets a normal file's mode (``mkstemp`` makes it private).
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp", dir=target.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; return the path."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with numpy scalars and arrays turned into Python values and NaN/inf into None
+    (strict JSON has no NaN), tuples into lists and dict keys into strings."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
+
+
+def write_json(path: PathLike, obj: Any) -> Path:
+    """Write ``obj`` as indented strict JSON, atomically; return the path.  Values must already
+    be JSON-safe (see :func:`json_safe`): a NaN raises instead of being written."""
+    text = json.dumps(obj, indent=2, allow_nan=False) + "\n"
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def save_figure(fig, path: PathLike, dpi: int = 130) -> Path:
+    """Save a matplotlib figure atomically as PNG."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def package_versions(packages=RECORDED_PACKAGES) -> Dict[str, Any]:
+    import importlib.metadata as md
+
+    out: Dict[str, Any] = {}
+    for pkg in packages:
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def run_metadata(args: Any = None, **extra: Any) -> Dict[str, Any]:
+    """What reproduces a run: command line, parsed options, package versions, machine, time."""
+    meta: Dict[str, Any] = {
+        "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "versions": package_versions(),
+    }
+    if args is not None:
+        meta["options"] = json_safe({k: v for k, v in vars(args).items()})
+    meta.update(extra)
+    return meta
