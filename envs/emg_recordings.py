@@ -86,9 +86,9 @@ def stand_in_objects(objects: Sequence[Any], n: int = 54) -> List[Any]:
 
 
 def generation_key(config: EmgSynthConfig, seed: int, subjects: Sequence[Any], objects: Sequence[Any],
-                   sessions: Sequence[str], dtype: str) -> Dict[str, Any]:
+                   sessions: Sequence[str], dtype: str, split: str = "all") -> Dict[str, Any]:
     """What determines a data set's contents (compared to reuse a folder)."""
-    return {
+    key = {
         "generator_version": GENERATOR_VERSION,
         "sources_sha256": source_fingerprint(),
         "config": config.to_dict(),
@@ -99,6 +99,9 @@ def generation_key(config: EmgSynthConfig, seed: int, subjects: Sequence[Any], o
         "sessions": list(sessions),
         "dtype": str(dtype),
     }
+    if split != "all":  # keys of existing "all" folders stay as they were
+        key["split"] = split
+    return key
 
 
 def load_manifest(root: "str | Path") -> Optional[Dict[str, Any]]:
@@ -124,8 +127,12 @@ def write_dataset(
     progress: Optional[Callable[[], None]] = None,
     reuse: bool = True,
     extra: Optional[Dict[str, Any]] = None,
+    split: str = "all",
 ) -> Dict[str, Any]:
     """Generate and write a synthetic data set; returns its manifest.
+
+    ``split``: ``"all"`` trials, or only the protocol's ``"train"`` trials (the 4 of 6 per
+    object that the 4/2 split leaves for training: what decoders may be fitted on).
 
     ``objects``: ``ObjectSpec`` s in session order; ``subjects``: ``sim.protocol.Subject`` s.
     ``progress()`` is called once per trial written.  With ``reuse``, a folder whose manifest
@@ -137,7 +144,9 @@ def write_dataset(
     root = Path(root)
     if dtype not in ("float32", "float64"):
         raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
-    key = generation_key(config, seed, subjects, objects, sessions, dtype)
+    if split not in ("all", "train"):
+        raise ValueError(f"split must be 'all' or 'train', got {split!r}")
+    key = generation_key(config, seed, subjects, objects, sessions, dtype, split)
     if reuse:
         old = load_manifest(root)
         if old is not None and old.get("key") == json.loads(json.dumps(key)):
@@ -162,6 +171,9 @@ def write_dataset(
             mvc_files.append({"file": str(path.relative_to(root)), "subject": sid, "muscle": muscle})
         for spec in specs:
             obj = objects[spec.object_index]
+            test = spec.trial in protocol.test_trials(seed, subject.index, spec.session, obj.index)
+            if split == "train" and test:
+                continue
             setup = setup_trial(preshapes, obj, spec.session, spec.trial, subject, seed)
             stream = model.trial(setup.motion, obj, spec.session, spec.trial, session_time=spec.t_start)
             tr = stream.result()
@@ -169,7 +181,6 @@ def write_dataset(
             path = root / sid / spec.session / name
             write_recording(path, Recording(tr.emg.astype(dtype), tr.fs, tr.label, channels, sid, spec.session,
                                             spec.trial, phase=tr.phase, source=str(path)))
-            test = spec.trial in protocol.test_trials(seed, subject.index, spec.session, obj.index)
             files.append({
                 "file": str(path.relative_to(root)), "subject": sid, "session": spec.session,
                 "object_index": int(obj.index), "object": obj.name, "label": int(obj.label), "trial": spec.trial,

@@ -226,6 +226,26 @@ class TrialMotion:
             events=dict(self.events),
         )
 
+    def delay(self, k: int, steps: int = 1) -> None:
+        """The person holds still for ``steps`` more physics steps before step ``k``: the plan's
+        state just before ``k`` is repeated and everything from ``k`` on (rows and events) runs
+        that much later; the plan gets ``steps`` longer.  New arrays are made, so copies made
+        with :meth:`copy` never share the edit."""
+        k, steps = int(k), int(steps)
+        if not 0 < k <= self.n or steps < 1:
+            raise ValueError(f"delay(k={k}, steps={steps}): need 0 < k <= {self.n} and steps >= 1")
+        idx = np.full(steps, k)
+
+        def grow(a: np.ndarray) -> np.ndarray:
+            return np.insert(a, idx, a[k - 1], axis=0)
+
+        self.socket_pos, self.socket_quat = grow(self.socket_pos), grow(self.socket_quat)
+        self.head_quat, self.gaze_target, self.phase = grow(self.head_quat), grow(self.gaze_target), grow(self.phase)
+        if self.place_weight is not None:
+            self.place_weight = grow(self.place_weight)
+        t_k = k * self.dt - 1e-12
+        self.events = {e: (v + steps * self.dt if v >= t_k else v) for e, v in self.events.items()}
+
     def hold_height(self, k: int, z: float) -> None:
         """The object has touched the table at step ``k``: stop lowering there.
 

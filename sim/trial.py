@@ -202,15 +202,17 @@ def _tilt_deg(quat: np.ndarray) -> float:
 
 
 def judge(setup: TrialSetup, obj_pos: np.ndarray, obj_quat: np.ndarray, hand_contact: np.ndarray,
-          commanded: int, lift_height: float, obj_com: Optional[np.ndarray] = None) -> TrialOutcome:
+          commanded: int, lift_height: float, obj_com: Optional[np.ndarray] = None,
+          motion: Optional[TrialMotion] = None) -> TrialOutcome:
     """Physical success of a trial from the object's recorded trajectory.
 
     ``obj_pos``/``obj_quat`` are the object frame (footprint centre); where the object ended
     up is judged by its centre of mass ``obj_com`` when given (a rolled ball's footprint
-    point has turned away from the table).
+    point has turned away from the table).  ``motion`` is the plan the person carried out
+    (default ``setup.motion``; a person who waited for the grip ran a delayed copy).
     """
     com = obj_pos if obj_com is None else obj_com
-    mo = setup.motion
+    mo = setup.motion if motion is None else motion
     s_lift = mo.step_of("lift_onset")
     s_mid = s_lift + int(0.5 * setup.timing.carry / mo.dt)
     s_placed = mo.step_of("placed")
@@ -333,81 +335,237 @@ def _place_correction(scene: Scene, mo: TrialMotion, setup: TrialSetup, h) -> No
         mo.correct_place(planned, corrected)
 
 
+#: physics steps per 32 ms control step (one EMG decision every 50 samples at 1562.5 Hz)
+STEPS_PER_CONTROL = int(round(protocol.CONTROL_DT / protocol.PHYSICS_DT))
+HAND_COMMANDS = ("preshape", "close", "open", "relax")
+
+
+class TrialStepper:
+    """One physical trial, stepped one 32 ms control step at a time.
+
+    ``start()`` resets the scene to the trial's first instant; each :meth:`step` applies the
+    hand commands due in that control step (at their own physics step, so a command dated
+    between two control steps acts exactly there) and advances :data:`STEPS_PER_CONTROL`
+    physics steps; :meth:`finish` judges the outcome once, from the recorded trajectory, exactly
+    as :func:`run_trial` always has (it is a loop over this class).  The scripted grasp check,
+    the closed-loop protocol run and the Gymnasium environment all step trials through here.
+
+    The simulated person follows their own plan (``setup.motion``), not the prosthesis: the arm
+    lifts on schedule whether or not the hand has closed, so a late or wrong command fails
+    physically.  With ``grip_wait_s`` > 0 the person instead waits at the object, up to that
+    long past the planned lift, until every closing motor of the hand has latched on the object
+    (``HandController.grip_settled``), as prosthesis users do; the rest of the plan then runs
+    that much later and the trial lasts that much longer (``n_steps`` grows, ``delay_steps``
+    says by how much).
+
+    ``on_step(k)`` (constructor or per :meth:`step`) is called before physics step ``k`` with the
+    scene in the state that step starts from (rendering, logging).  Commands are
+    ``(physics step, "preshape" | "close" | "open" | "relax", label)``; ones dated before the
+    current step act at once.  :attr:`applied` lists every command as it acted.
+    """
+
+    def __init__(self, scene: Scene, setup: TrialSetup, record: bool = False, grip_wait_s: float = 0.0,
+                 on_step: Optional[Callable[[int], None]] = None) -> None:
+        if not (isinstance(grip_wait_s, (int, float)) and math.isfinite(grip_wait_s) and 0.0 <= grip_wait_s <= 2.0):
+            raise ValueError(f"grip_wait_s must be a number of seconds in [0, 2], got {grip_wait_s!r}")
+        self.scene = scene
+        self.setup = setup
+        self.record = bool(record)
+        self.grip_wait_s = float(grip_wait_s)
+        self.on_step = on_step
+        self.started = False
+        self.finished = False
+
+    # --- state ---------------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.scene.model.opt.timestep
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps of the trial (grows while the person waits for the grip)."""
+        return self.motion.n
+
+    @property
+    def n_control_steps(self) -> int:
+        return -(-self.n_steps // STEPS_PER_CONTROL)
+
+    @property
+    def time(self) -> float:
+        """Seconds since the trial's cue at the current physics step."""
+        return self.k * self.dt
+
+    @property
+    def done(self) -> bool:
+        return self.started and self.k >= self.n_steps
+
+    # --- running -------------------------------------------------------------------------------
+    def start(self) -> "TrialStepper":
+        """Reset the scene to the trial's first instant (no recompilation)."""
+        start_trial(self.scene, self.setup)
+        self.motion = self.setup.motion.copy()  # corrections and waiting edit the plan; keep the setup intact
+        mo = self.motion
+        self.h = self.scene.objects[self.setup.spec.name]
+        self.hand: HandController = self.scene.hand
+        n = mo.n + int(math.ceil(self.grip_wait_s / mo.dt)) + STEPS_PER_CONTROL
+        self._cap = n
+        self.obj_pos = np.empty((n, 3))
+        self.obj_quat = np.empty((n, 4))
+        self.obj_com = np.empty((n, 3))
+        self.contact = np.zeros(n, bool)
+        nu = self.scene.model.nu
+        self.ctrl = np.empty((n, nu)) if self.record else None
+        self.qpos_hand = np.empty((n, len(self.hand.qpos_adr))) if self.record else None
+        self.pending: List[Command] = []
+        self.applied: List[Command] = []
+        self.k = 0
+        self.delay_steps = 0
+        self.touched = False
+        self.preshaped_label = 0  # label of the last preshape command that acted
+        self.closed_label: Optional[int] = None  # preshape the hand closed from (first close)
+        self._plan_marks()
+        self.started, self.finished = True, False
+        return self
+
+    def _plan_marks(self) -> None:
+        mo, dt = self.motion, self.dt
+        # the person sees the object settled in the hand early in the carry (before the placing
+        # correction starts to blend in at 15% of it)
+        self.k_lift = mo.step_of("lift_onset")
+        self.k_correct = self.k_lift + int(0.15 * self.setup.timing.carry / dt)
+        # touch-down is watched for while the object is lowered (the last third of the carry)
+        self.k_lowering = self.k_lift + int(0.65 * self.setup.timing.carry / dt)
+        self.k_release = mo.step_of("release_onset")
+
+    def schedule(self, commands: Sequence[Command]) -> None:
+        """Queue hand commands (physics step, command, label) to act at their steps."""
+        for c in commands:
+            step, cmd, lab = int(c[0]), str(c[1]), int(c[2])
+            if cmd not in HAND_COMMANDS:
+                raise ValueError(f"unknown hand command {cmd!r}; commands are {', '.join(HAND_COMMANDS)}")
+            self.pending.append((step, cmd, lab))
+        self.pending.sort(key=lambda c: c[0])  # stable: same-step commands keep their order
+
+    def step(self, commands: Sequence[Command] = (), on_step: Optional[Callable[[int], None]] = None) -> None:
+        """Advance one control step (fewer physics steps at the very end of the trial)."""
+        if not self.started:
+            raise RuntimeError("TrialStepper.step() before start()")
+        if self.done:
+            raise RuntimeError("the trial is over; call finish()")
+        self.schedule(commands)
+        end = min(self.k + STEPS_PER_CONTROL, self.n_steps)
+        while self.k < end:
+            self._physics_step(on_step or self.on_step)
+            end = min(end, self.n_steps)
+
+    def run(self, on_step: Optional[Callable[[int], None]] = None) -> None:
+        """Step to the end with the commands already scheduled."""
+        while not self.done:
+            self.step(on_step=on_step)
+
+    def _apply(self, cmd: str, lab: int) -> None:
+        hand = self.hand
+        if cmd == "preshape":
+            if hand.mode != hand.CLOSE:
+                self.preshaped_label = int(lab)
+            hand.preshape(lab)
+        elif cmd == "close":
+            if hand.mode == hand.PRESHAPE and self.closed_label is None:
+                self.closed_label = int(hand.label)
+            hand.close()
+        elif cmd == "open":
+            hand.open()
+        else:
+            hand.relax()
+
+    def _wait_for_grip(self, k: int) -> None:
+        """At the planned lift: the waiting person holds still one more step unless the grip has
+        settled or the wait is used up."""
+        if (self.grip_wait_s <= 0 or k != self.k_lift or (self.delay_steps + 1) * self.dt > self.grip_wait_s + 1e-9
+                or self.hand.grip_settled(self.scene.data)):
+            return
+        self.motion.delay(k, 1)
+        self.delay_steps += 1
+        self._plan_marks()
+
+    def _physics_step(self, on_step: Optional[Callable[[int], None]]) -> None:
+        scene, setup, mo, h = self.scene, self.setup, self.motion, self.h
+        m, d = scene.model, scene.data
+        k = self.k
+        self._wait_for_grip(k)
+        if k == self.k_correct:
+            _place_correction(scene, mo, setup, h)
+        if (not self.touched and self.k_lowering <= k < self.k_release and k % TOUCH_CHECK_EVERY == 0
+                and self.obj_pos[self.k_correct, 2] > protocol.TABLE_HEIGHT + 0.01 and object_on_table(scene, h.body)):
+            self.touched = True
+            # hold the hand where it is now (the commanded target runs slightly ahead of it)
+            mo.hold_height(k, float(d.xpos[scene.socket_body][2]) - TOUCH_PRESS)
+        while self.pending and self.pending[0][0] <= k:
+            _, cmd, lab = self.pending.pop(0)
+            self._apply(cmd, lab)
+            self.applied.append((k, cmd, lab))
+        d.mocap_pos[scene.wrist_mocap] = mo.socket_pos[k]
+        d.mocap_quat[scene.wrist_mocap] = mo.socket_quat[k]
+        d.mocap_quat[scene.head_mocap] = mo.head_quat[k]
+        if on_step is not None:
+            on_step(k)
+        self.hand.step(d, m.opt.timestep)
+        mujoco.mj_step(m, d)
+        self.obj_pos[k] = d.qpos[h.qpos: h.qpos + 3]
+        self.obj_com[k] = d.xipos[h.body]
+        self.obj_quat[k] = d.qpos[h.qpos + 3: h.qpos + 7]
+        n = self.n_steps
+        if k % 4 == 0 or k >= n - 20:
+            self.contact[k] = hand_object_contact(scene, h.body)
+        else:
+            self.contact[k] = self.contact[k - 1]
+        if self.record:
+            self.ctrl[k] = d.ctrl
+            self.qpos_hand[k] = d.qpos[self.hand.qpos_adr]
+        self.k = k + 1
+
+    # --- outcome -------------------------------------------------------------------------------
+    def hand_contact_now(self) -> bool:
+        return hand_object_contact(self.scene, self.h.body)
+
+    def finish(self) -> Tuple[TrialOutcome, Optional[TrialRecord]]:
+        """Judge the trial (once, after its last step) and return (outcome, record or None).
+
+        ``commanded`` of the outcome is the preshape the hand closed from (the first preshape
+        command when it never closed, 0 when there was none)."""
+        if not self.done:
+            raise RuntimeError(f"finish() at step {self.k} of {self.n_steps}: step the trial to its end first")
+        if self.finished:
+            raise RuntimeError("finish() was already called for this trial")
+        self.finished = True
+        mo, n = self.motion, self.n_steps
+        carry = slice(mo.step_of("lift_onset"), mo.step_of("placed"))
+        subject_lift = float(mo.socket_pos[carry, 2].max() - self.setup.grasp.pos[2])
+        first_preshape = next((c[2] for c in self.applied if c[1] == "preshape"), 0)
+        commanded = self.closed_label if self.closed_label is not None else first_preshape
+        outcome = judge(self.setup, self.obj_pos[:n], self.obj_quat[:n], self.contact[:n], commanded, subject_lift,
+                        self.obj_com[:n], motion=mo)
+        if self.delay_steps:
+            outcome.details["grip_wait_ms"] = 1000.0 * self.delay_steps * self.dt
+        rec = (TrialRecord(self.obj_pos[:n], self.obj_quat[:n], self.contact[:n], self.ctrl[:n], self.qpos_hand[:n])
+               if self.record else None)
+        return outcome, rec
+
+
 def run_trial(
     scene: Scene,
     setup: TrialSetup,
     commands: Sequence[Command],
     on_step: Optional[Callable[[int], None]] = None,
     record: bool = False,
+    grip_wait_s: float = 0.0,
 ) -> Tuple[TrialOutcome, Optional[TrialRecord]]:
-    """Run one trial with a fixed command schedule and judge its outcome.
+    """Run one trial with a fixed command schedule and judge its outcome (a loop over
+    :class:`TrialStepper`).
 
     ``on_step(k)`` is called before physics step ``k`` (rendering, logging, decoders).
     """
-    start_trial(scene, setup)
-    m, d = scene.model, scene.data
-    mo = setup.motion.copy()  # the placement correction edits the plan; keep the setup intact
-    h = scene.objects[setup.spec.name]
-    hand: HandController = scene.hand
-    n = mo.n
-    obj_pos = np.empty((n, 3))
-    obj_quat = np.empty((n, 4))
-    obj_com = np.empty((n, 3))
-    contact = np.zeros(n, bool)
-    ctrl = np.empty((n, m.nu)) if record else None
-    qh = np.empty((n, len(hand.qpos_adr))) if record else None
-    pending = sorted(commands, key=lambda c: c[0])
-    ci = 0
-    commanded = next((c[2] for c in pending if c[1] == "preshape"), 0)
-    dt = m.opt.timestep
-    wm, hm = scene.wrist_mocap, scene.head_mocap
-    # the person sees the object settled in the hand early in the carry (before the placing
-    # correction starts to blend in at 15% of it)
-    k_correct = mo.step_of("lift_onset") + int(0.15 * setup.timing.carry / dt)
-    # touch-down is watched for while the object is lowered (the last third of the carry)
-    k_lowering = mo.step_of("lift_onset") + int(0.65 * setup.timing.carry / dt)
-    k_release = mo.step_of("release_onset")
-    touched = False
-    for k in range(n):
-        if k == k_correct:
-            _place_correction(scene, mo, setup, h)
-        if (not touched and k_lowering <= k < k_release and k % TOUCH_CHECK_EVERY == 0
-                and obj_pos[k_correct, 2] > protocol.TABLE_HEIGHT + 0.01 and object_on_table(scene, h.body)):
-            touched = True
-            # hold the hand where it is now (the commanded target runs slightly ahead of it)
-            mo.hold_height(k, float(d.xpos[scene.socket_body][2]) - TOUCH_PRESS)
-        while ci < len(pending) and pending[ci][0] <= k:
-            _, cmd, lab = pending[ci]
-            if cmd == "preshape":
-                hand.preshape(lab)
-            elif cmd == "close":
-                hand.close()
-            elif cmd == "open":
-                hand.open()
-            elif cmd == "relax":
-                hand.relax()
-            else:
-                raise ValueError(f"unknown hand command {cmd!r}")
-            ci += 1
-        d.mocap_pos[wm] = mo.socket_pos[k]
-        d.mocap_quat[wm] = mo.socket_quat[k]
-        d.mocap_quat[hm] = mo.head_quat[k]
-        if on_step is not None:
-            on_step(k)
-        hand.step(d, dt)
-        mujoco.mj_step(m, d)
-        obj_pos[k] = d.qpos[h.qpos: h.qpos + 3]
-        obj_com[k] = d.xipos[h.body]
-        obj_quat[k] = d.qpos[h.qpos + 3: h.qpos + 7]
-        if k % 4 == 0 or k >= n - 20:
-            contact[k] = hand_object_contact(scene, h.body)
-        else:
-            contact[k] = contact[k - 1]
-        if record:
-            ctrl[k] = d.ctrl
-            qh[k] = d.qpos[hand.qpos_adr]
-    carry = slice(mo.step_of("lift_onset"), mo.step_of("placed"))
-    subject_lift = float(mo.socket_pos[carry, 2].max() - setup.grasp.pos[2])
-    outcome = judge(setup, obj_pos, obj_quat, contact, commanded, subject_lift, obj_com)
-    rec = TrialRecord(obj_pos, obj_quat, contact, ctrl, qh) if record else None
-    return outcome, rec
+    stepper = TrialStepper(scene, setup, record=record, grip_wait_s=grip_wait_s, on_step=on_step).start()
+    stepper.schedule(commands)
+    stepper.run()
+    return stepper.finish()

@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""Run the protocol closed loop: decoded intent drives the simulated prosthesis, trial after trial.
+
+  scripts/run_protocol.py --preset quick --out out/demo           # make demo: 1 subject, 13 objects
+  scripts/run_protocol.py --preset paper --out out/protocol_paper  # 5 subjects x 54 objects x 2 sessions
+
+For every subject: synthetic EMG of the training trials (the protocol's 4/2 split) -> GGS
+annotation -> EMG gesture and motion-phase forests; the committed detector
+(assets/models/detector.pt) for vision; reliability exponents of the fusion rules fitted on
+held-out decodes of training trials.  Then every test trial runs closed loop with the decoder
+policy (EMG + gaze + detector + fusion + controller, fed only what a real rig records), the
+oracle-label policy (true label, decoded timing) and the ground-truth-timing policy (true label
+at true onsets), and the hand physically grasps, carries and places the object, or fails to.
+
+Writes into OUT (atomically): report.json (schema in envs/report.py), report.md, trials.json,
+accuracy_over_time.png, accuracy_per_phase.png, success_by_label.png, margins.png,
+calibration.png, example_1.mp4 and example_2.mp4, trials/ (one stored result per test trial;
+a rerun with the same options skips finished trials, so an interrupted run resumes) and cache/
+(EMG recordings and models, reused when made by the same code, configuration and seed).
+Same options and seed give the same report (wall times aside) for any --workers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import _common  # noqa: F401  (paths, headless GL)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from envs.protocol_run import PRESETS
+    from intent.fusion import RULES
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", choices=sorted(PRESETS), default="quick",
+                   help="run size: tiny (2 objects, 1 session: for tests), quick (1 subject, one object per grasp "
+                        "label, both sessions: the demo), paper (5 subjects, 54 objects; default %(default)s)")
+    p.add_argument("--out", required=True, help="output folder (created; reruns resume in it)")
+    p.add_argument("--subjects", type=int, default=None, help="number of synthetic subjects (default: the preset's)")
+    p.add_argument("--objects", nargs="+", default=None, help="catalog object names (default: the preset's)")
+    p.add_argument("--sessions", nargs="+", default=None, choices=["cw", "ccw"], help="sessions (default: both)")
+    p.add_argument("--fusion", nargs="+", default=None, choices=list(RULES),
+                   help="fusion rule(s) that drive the hand; each runs every test trial closed loop (all rules are "
+                        "logged and scored for accuracy either way; default paper_smoothed)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of subjects, trials, signals and models (default 0)")
+    p.add_argument("--emg-preset", default="default", help="synthetic EMG preset (sim.emg.PRESETS; default default)")
+    p.add_argument("--vision-every", type=int, default=2,
+                   help="a head-camera frame every N control steps of 32 ms (default 2: 15.6 Hz)")
+    p.add_argument("--selection", choices=["paper", "thresholded"], default="paper",
+                   help="gaze selection feeding fusion: the box nearest the gaze at any distance (paper) or none "
+                        "beyond 4 deg (thresholded); both are reported (default paper)")
+    p.add_argument("--grip-wait", type=float, default=0.0, metavar="S",
+                   help="the person waits up to S seconds at the object for the grip to settle before lifting "
+                        "(default 0: the arm lifts on schedule, so a late close fails)")
+    p.add_argument("--detector", default=None, help="detector checkpoint (default assets/models/detector.pt)")
+    p.add_argument("--examples", type=int, default=2, help="example-trial videos to write (default 2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from envs.protocol_run import RunConfig, run_protocol
+    from envs.report import COLUMNS
+
+    cfg = RunConfig(preset=args.preset, out=args.out, subjects=args.subjects,
+                    objects=tuple(args.objects) if args.objects else None,
+                    sessions=tuple(args.sessions) if args.sessions else None,
+                    fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed, workers=args.workers,
+                    emg_preset=args.emg_preset, vision_every=args.vision_every, selection=args.selection,
+                    grip_wait_s=args.grip_wait, detector=args.detector, examples=args.examples,
+                    progress=not args.no_progress)
+    try:
+        report = run_protocol(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"run_protocol: error: {e}", file=sys.stderr)
+        return 2
+    acc = report["accuracy_per_phase"]
+    print("\naccuracy per phase (%)      " + " ".join(f"{c:>9}" for c in COLUMNS))
+    for m, row in acc.items():
+        print(f"  {m:24s} " + " ".join(f"{100 * row[c]:9.1f}" if row[c] is not None else f"{'-':>9}" for c in COLUMNS))
+    print("\nclosed loop (success, median margin ms):")
+    for v, s in report["closed_loop"]["by_policy"].items():
+        if v != "decoder" and s:
+            m = s["actuation_margin_ms"]["median"]
+            print(f"  {v:24s} {100 * s['success_rate']:5.1f}% of {s['n']}   margin {m:.0f}" if m is not None else
+                  f"  {v:24s} {100 * s['success_rate']:5.1f}% of {s['n']}")
+    print(f"\nwrote {args.out}/report.md, report.json and figures ({report['timing']['stages_s']['total_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
