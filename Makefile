@@ -8,7 +8,7 @@ DEMO_ARGS ?=
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup test test-slow demo bench vision clean
+.PHONY: setup test test-slow demo grasp-demo protocol-paper bench vision detector-asset clean
 
 setup: $(STAMP)
 
@@ -27,21 +27,36 @@ test: setup
 test-slow: setup
 	$(PY) -m pytest -q -m slow
 
-# the main job until the closed-loop protocol lands: grasp check, preshape times, egocentric
-# views and a report (scripts/demo.py --help); e.g. make demo DEMO_ARGS="--objects die --trials 1"
+# the main job: the closed-loop protocol on the quick preset (1 subject, one object per grasp
+# label, both sessions) with the committed detector; report, figures and example videos in
+# out/demo (scripts/run_protocol.py --help); e.g. make demo DEMO_ARGS="--fusion paper bayes_filter"
 demo: setup
-	$(PY) scripts/demo.py --out $(DEMO_OUT) $(DEMO_ARGS)
+	$(PY) scripts/run_protocol.py --preset quick --out $(DEMO_OUT) $(DEMO_ARGS)
+
+# the scripted grasp check with its egocentric contact sheet (the demo before the closed loop)
+grasp-demo: setup
+	$(PY) scripts/demo.py --out out/grasp_demo
+
+# the paper preset: 5 subjects x 54 objects x 2 sessions, closed loop (about 40 min on 2 cores)
+protocol-paper: setup
+	$(PY) scripts/run_protocol.py --preset paper --out out/protocol_paper
 
 bench: setup
 	$(PY) scripts/bench_sim.py --json out/bench_sim.json
 	$(PY) scripts/bench_emg.py --json out/bench_emg.json
 	$(PY) scripts/bench_vision.py --json out/bench_vision.json
+	$(PY) scripts/bench_loop.py --json out/bench_loop.json
 
 # trains the grasp-type detector; VISION_PRESET=paper is the one the mAP target is checked on
 # (about 50 min on 2 cores: 9,500 rendered frames, 8,000 training iterations)
 VISION_PRESET ?= quick
 vision: setup
 	$(PY) scripts/train_vision.py --preset $(VISION_PRESET) --out out/vision_$(VISION_PRESET)
+
+# retrain the committed detector (the paper preset) and put it where the protocol run loads it
+detector-asset:
+	$(MAKE) vision VISION_PRESET=paper
+	cp out/vision_paper/detector.pt out/vision_paper/vision_report.json assets/models/
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

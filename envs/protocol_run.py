@@ -150,6 +150,8 @@ class RunConfig:
 
     def result_key(self) -> str:
         """Hash of everything a stored trial result depends on (not workers, examples, progress)."""
+        if self.detector is None or self.cache is None:
+            return self.resolved().result_key()
         d = self.to_dict()
         for k in ("workers", "examples", "progress", "out", "cache", "preset"):
             d.pop(k, None)

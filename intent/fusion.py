@@ -84,6 +84,8 @@ def product(*terms: np.ndarray, weights: Optional[Sequence[float]] = None) -> np
     """Normalised product of probability vectors, each raised to its weight (in log space, so
     tiny probabilities neither underflow nor divide by zero: zeros get a floor of 1e-12)."""
     w = [1.0] * len(terms) if weights is None else list(weights)
+    if len(terms) == 1 and w[0] == 1.0:
+        return normalize(np.asarray(terms[0], float).copy())
     logp = np.zeros(N_LABELS)
     for t, wt in zip(terms, w):
         if wt:

@@ -243,8 +243,8 @@ class TrialMotion:
         self.head_quat, self.gaze_target, self.phase = grow(self.head_quat), grow(self.gaze_target), grow(self.phase)
         if self.place_weight is not None:
             self.place_weight = grow(self.place_weight)
-        t_k = k * self.dt - 1e-12
-        self.events = {e: (v + steps * self.dt if v >= t_k else v) for e, v in self.events.items()}
+        # an event belongs to the step it rounds to (step_of), so it moves with that step's row
+        self.events = {e: (v + steps * self.dt if int(round(v / self.dt)) >= k else v) for e, v in self.events.items()}
 
     def hold_height(self, k: int, z: float) -> None:
         """The object has touched the table at step ``k``: stop lowering there.

@@ -1,0 +1,96 @@
+#!/usr/bin/env python3
+"""Speed of the closed loop: the decoder policy (streaming EMG decoder, gaze selection, detector
+on 480x270 head-camera frames at the vision rate, fusion, controller) driving the stepwise
+physical trial, on one core, against the sum of its parts' floors measured in the same run
+(envs/loop_bench.py lists the parts).
+
+  scripts/bench_loop.py --json out/bench_loop.json
+
+Prints and writes: control steps per second as a multiple of real time (target >= 2x), the
+loop's ratio to the sum of its parts' floors (target >= 0.85), the decoder policy's latency per
+step p50/p99, and the wall time of the paper preset on 2 workers: measured when --paper-report
+names its report.json, else estimated from the per-step costs measured here.  The EMG model is
+trained on the quick preset's training trials into --cache first (about 20 s, reused).
+Timings are wall-clock; run on an idle machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import _common  # noqa: F401  (paths, headless GL)
+from intent.fileio import run_metadata, write_json
+
+TARGET_RT = 2.0
+TARGET_FLOOR_RATIO = 0.85
+TARGET_PAPER_MIN = 60.0
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--json", required=True, help="output JSON file")
+    p.add_argument("--trials", type=int, default=4, help="test trials of the quick preset to time (default 4)")
+    p.add_argument("--vision-every", type=int, default=2, help="a frame every N control steps (default 2: 15.6 Hz)")
+    p.add_argument("--cache", default="out/bench_loop_cache", help="EMG data and model cache (default %(default)s)")
+    p.add_argument("--detector", default=None, help="detector checkpoint (default assets/models/detector.pt)")
+    p.add_argument("--paper-report", default=None, help="report.json of a paper-preset run: its measured wall time")
+    p.add_argument("--cpus", type=int, default=1, help="pin to this many CPUs (0: leave alone; default 1)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.cpus > 0:
+        os.environ.setdefault("LP_NUM_THREADS", str(args.cpus))
+        if hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cpus])
+    import torch
+
+    torch.set_num_threads(max(1, args.cpus))
+    from envs import loop_bench, protocol_run as pr
+
+    cfg = pr.RunConfig(preset="quick", out=args.cache, cache=args.cache, workers=1, vision_every=args.vision_every,
+                       detector=args.detector, progress=False).resolved()
+    timing = {}
+    paths, _ = pr.prepare_decoders(cfg, timing)
+    res = loop_bench.measure(cfg, paths[0], args.trials, log=lambda m: print(m, file=sys.stderr))
+    ref = res["reference_policies_ms_per_step"]
+    est = loop_bench.paper_estimate(res["loop_ms_per_step"], ref["oracle_label"], ref["ground_truth_timing"])
+    res["paper_preset"] = {"estimate": est}
+    if args.paper_report:
+        rep = json.loads(open(args.paper_report).read())
+        res["paper_preset"]["measured_total_min"] = rep["timing"]["stages_s"]["total_s"] / 60.0
+        res["paper_preset"]["measured_workers"] = rep["config"]["workers"]
+    paper_min = res["paper_preset"].get("measured_total_min", est["wall_min_closed_loop_estimate"])
+    res["targets"] = {
+        "real_time_factor": {"measured": res["loop_real_time_factor"], "target": TARGET_RT,
+                             "ratio": res["loop_real_time_factor"] / TARGET_RT},
+        "ratio_to_floor": {"measured": res["ratio_to_floor"], "target": TARGET_FLOOR_RATIO,
+                           "ratio": res["ratio_to_floor"] / TARGET_FLOOR_RATIO},
+        "paper_preset_min": {"measured": paper_min, "target": TARGET_PAPER_MIN,
+                             "ratio": TARGET_PAPER_MIN / paper_min if paper_min else None,
+                             "source": "measured" if "measured_total_min" in res["paper_preset"] else "estimate"},
+    }
+    res["metadata"] = run_metadata(args, cpus=sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None)
+    write_json(args.json, res)
+    f = res["floors_ms_per_step"]
+    print(f"decoder-policy loop: {res['loop_ms_per_step']:.2f} ms per 32 ms step = {res['loop_real_time_factor']:.2f}x "
+          f"real time (target {TARGET_RT}x: ratio {res['loop_real_time_factor'] / TARGET_RT:.2f}); vision "
+          f"{res['vision_hz']:.1f} Hz at {cfg.image_size[0]}x{cfg.image_size[1]}")
+    print("floors (ms/step): " + ", ".join(f"{k} {v:.2f}" for k, v in f.items())
+          + f"; sum {res['floor_sum_ms_per_step']:.2f}")
+    print(f"ratio to the floor sum {res['ratio_to_floor']:.2f} (target {TARGET_FLOOR_RATIO})")
+    lat = res["policy_latency_ms"]
+    print(f"decoder policy latency per step p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms")
+    print(f"reference policies (ms/step): " + ", ".join(f"{k} {v:.2f}" for k, v in ref.items()))
+    print(f"paper preset on 2 workers: {paper_min:.0f} min ({res['targets']['paper_preset_min']['source']}; "
+          f"target {TARGET_PAPER_MIN:.0f} min)")
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
