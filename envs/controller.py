@@ -30,19 +30,25 @@ one by ``label_margin`` in probability for ``label_windows`` consecutive decisio
 a fused decision flickering between two labels does not drive the hand back and forth).  Once
 closed, the hand ignores labels until it has opened.
 
-Why these defaults (a development study on cross-validated decodes of *training* trials only:
-subject 0, one object per label, both sessions, 4 folds by repetition, seed 0).  The physical
-tolerance of the hand, measured with the true label and the true onsets otherwise: closing 100 /
-50 ms before the grasp onset succeeds in 62 / 90 % of trials (the fingers close before the object
-is between them), on time 100 %, 100 / 200 / 300 ms late 90 / 79 / 48 % (the arm lifts about
-330 ms after the grasp onset whether or not the hand has closed); opening up to 300 ms after the
-release onset succeeds in >= 90 %, 400 ms late in 35 % (the arm withdraws and drags the object).
-The motion-phase forest's P(grasp) rises slowly over the last 250 ms of the reach (the grip
-synergy starts before contact and a 320 ms window lags), so a plain argmax close lands with a
-p10..p90 spread of about 400 ms; gating the close by the reach's typical duration (the reach is
-detected 20 ms after its onset and lasts 0.64-0.95 s, p10-p90) narrows it: expected success
-0.76 (argmax-like, 0.5 x 2) -> 0.87 (these defaults).  Return: a low threshold without
-debouncing opens 195 ms (median) after the release onset, 2 % of opens early.
+Why these defaults: a development study on cross-validated decodes of *training* trials only
+(the paper preset's 5 subjects x 54 objects x 2 sessions x 4 training trials = 2,160 trials,
+models from 4 folds by repetition, seed 0; ``scripts/study_timing.py controller``), scored by
+the hand's measured physical tolerance.  Tolerance, with the true label and the true onsets
+otherwise (52 trials, ``scripts/study_timing.py tolerance``): closing 100 / 50 ms before the grasp onset succeeds in 62 / 90 % of
+trials (the fingers close before the object is between them), on time 100 %, 100 / 200 / 300 ms
+late 90 / 79 / 48 % (the arm lifts about 330 ms after the grasp onset whether or not the hand
+has closed); opening up to 300 ms after the release onset succeeds in >= 90 %, 400 ms late in
+35 % (the arm withdraws and drags the object).  The motion-phase forest's P(grasp) rises slowly
+over the last 250 ms of the reach (the grip synergy starts before contact and a 320 ms window
+lags), so thresholds alone land the close with a p10..p90 spread of 400 ms or more.  The reach
+itself is detected 20 ms after its onset and lasts 0.64-0.95 s (p10-p90, the same for every
+subject), so the close is gated by time since the reach was detected: expected close success
+0.885 with a 0.95 s deadline, 0.905 with these (0.70 / 0.85 s; median close +32 ms, p10 -56,
+p90 +146); the deadline fires in 48 % of the trials, and the deadline alone would give 0.878.
+Open: P(return) >= 0.30 without debouncing lands 160 ms (median, p10 96, p90 238) after the
+release onset, expected open success 0.95.  A per-subject gate from GGS reach durations
+(``envs.protocol_run.REACH_GATE``, ``--adapt-timing``) is available but off: GGS mis-segments
+some subjects (subject 4: median GGS reach 1.54 s against a true 0.83 s).
 """
 
 from __future__ import annotations
@@ -65,10 +71,10 @@ class ControllerConfig:
     reach_windows: int = 2
     grasp_threshold: float = 0.4
     grasp_windows: int = 4
-    grasp_smoothing: float = 0.5  # EMA factor on P(grasp): s = f s + (1 - f) p
+    grasp_smoothing: float = 0.7  # EMA factor on P(grasp): s = f s + (1 - f) p
     grasp_after_s: float = 0.70  # no close earlier than this after the reach was detected
-    grasp_deadline_s: float = 0.95  # close at the latest this long after the reach was detected
-    return_threshold: float = 0.35
+    grasp_deadline_s: float = 0.85  # close at the latest this long after the reach was detected
+    return_threshold: float = 0.30
     return_windows: int = 1
     return_after_s: float = 0.30  # no open earlier than this after the close
     rest_threshold: float = 0.5

@@ -11,6 +11,10 @@ Stages (each timed, with a progress bar):
    true commands while the EMG is decoded by a model that did not train on it (2 folds by
    repetition) and the detector sees the head camera; the reliability exponents of the
    ``reliability`` and ``bayes_filter`` rules are fitted on these decisions (training data only).
+   With ``adapt_timing`` (off by default) the controller's close gate adapts to the subject's
+   pace: at least ``REACH_GATE[0]`` and at most ``REACH_GATE[1]`` times the median reach duration
+   of the subject's training trials *as GGS segments them* (no ground truth); GGS mis-segments
+   some subjects, so the fixed gate is the default (envs/controller.py).
 4. **test trials** -- every test trial, closed loop, with each policy: the decoder policy once
    per driving fusion rule (``--fusion``), the oracle-label policy and the ground-truth-timing
    policy; every decision of the decoder policy logs the EMG, vision and fused probabilities of
@@ -50,6 +54,9 @@ from intent.fusion import RULES, fit_reliability, rules_from_config
 from intent.taxonomy import GRASP_LABELS
 
 DEFAULT_DETECTOR = REPO_ROOT / "assets" / "models" / "detector.pt"
+#: close gate as fractions of the subject's median GGS reach duration (``adapt_timing``); GGS
+#: medians of the paper subjects: 0.71-0.77 s, and 1.54 s for subject 4 (mis-segmented)
+REACH_GATE = (0.9, 1.15)
 TRIAL_FORMAT = "graspfusion.closed-loop-trial"
 TRIAL_FORMAT_VERSION = 1
 #: code whose change invalidates stored trial results
@@ -97,6 +104,7 @@ class RunConfig:
     selection: str = "paper"  # gaze selection feeding fusion: paper (nearest box) | thresholded
     smoothing_window: int = 10
     grip_wait_s: float = 0.0
+    adapt_timing: bool = False  # close gate from the subject's GGS reach durations (REACH_GATE)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     latencies: Latencies = field(default_factory=Latencies)
     detector: Optional[str] = None  # None: assets/models/detector.pt
@@ -225,7 +233,7 @@ def policy_names(cfg: RunConfig) -> List[str]:
 _W: Dict[str, Any] = {}
 
 
-def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], reliabilities: Dict[int, Dict[str, Any]]) -> None:
+def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_params: Dict[int, Dict[str, Any]]) -> None:
     import torch
 
     from intent.vision.detector import Detector
@@ -243,7 +251,7 @@ def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], reliabil
     _W["catalog"] = Catalog()
     _W["detector"] = Detector.load(cfg_dict["detector"]) if cfg_dict.get("detector_needed", True) else None
     _W["model_paths"] = {int(k): v for k, v in model_paths.items()}
-    _W["reliability"] = {int(k): v for k, v in reliabilities.items()}
+    _W["params"] = {int(k): v for k, v in subject_params.items()}
     _W["models"] = {}
     _W["scene"] = None
 
@@ -314,13 +322,24 @@ def _subject_emg(cfg: RunConfig, subject: int):
     return _W[key]
 
 
-def make_policy(variant: str, cfg: RunConfig, model, detector, reliability: Optional[Dict[str, Any]]):
+def subject_controller(cfg: RunConfig, params: Optional[Dict[str, Any]]) -> ControllerConfig:
+    """The controller of one subject: ``cfg.controller`` with the close gate scaled to the
+    subject's median GGS reach duration when ``cfg.adapt_timing`` (module doc)."""
+    if not cfg.adapt_timing or not params or not params.get("reach_s"):
+        return cfg.controller
+    m = float(params["reach_s"])
+    return dataclasses.replace(cfg.controller, grasp_after_s=REACH_GATE[0] * m, grasp_deadline_s=REACH_GATE[1] * m)
+
+
+def make_policy(variant: str, cfg: RunConfig, model, detector, params: Optional[Dict[str, Any]]):
+    """A fresh policy by variant name; ``params``: the subject's calibration (reliability
+    exponents, reach duration) or None for the defaults."""
+    ctl = subject_controller(cfg, params)
     if variant.startswith("decoder/"):
-        rules = rules_from_config(RULES, reliability, cfg.smoothing_window)
-        return DecoderPolicy(model, detector, rules, variant.split("/", 1)[1], cfg.controller, cfg.latencies,
-                             cfg.selection)
+        rules = rules_from_config(RULES, (params or {}).get("reliability"), cfg.smoothing_window)
+        return DecoderPolicy(model, detector, rules, variant.split("/", 1)[1], ctl, cfg.latencies, cfg.selection)
     if variant == "oracle_label":
-        return OracleLabelPolicy(model, cfg.controller, cfg.latencies)
+        return OracleLabelPolicy(model, ctl, cfg.latencies)
     if variant == "ground_truth_timing":
         return GroundTruthTimingPolicy()
     raise ValueError(f"unknown policy {variant!r}")
@@ -349,7 +368,7 @@ class ProbePolicy:
         return self.truth_policy.act(obs, truth)
 
 
-def run_one(cfg: RunConfig, key: TrialKey, variant: str, model, detector, reliability, world: _World,
+def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, world: _World,
             frame_sink=None) -> ClosedLoopResult:
     """One trial with one policy (used by workers and for the example videos)."""
     from envs.sensors import TrialSensors
@@ -359,7 +378,7 @@ def run_one(cfg: RunConfig, key: TrialKey, variant: str, model, detector, reliab
     spec = world.scene.objects[key.object_name].spec
     subject = Subject.from_seed(cfg.seed, key.subject)
     setup = setup_trial(world.scene.preshapes, spec, key.session, key.trial, subject, cfg.seed)
-    policy = variant if not isinstance(variant, str) else make_policy(variant, cfg, model, detector, reliability)
+    policy = variant if not isinstance(variant, str) else make_policy(variant, cfg, model, detector, params)
     stepper = TrialStepper(world.scene, setup, grip_wait_s=cfg.grip_wait_s).start()
     truth = TrialTruth(spec.label, stepper.motion)
     times = _W.get("session_times") or _session_times(cfg)
@@ -382,7 +401,7 @@ def _test_job(job) -> List[Tuple[TrialKey, Dict[str, Any]]]:
         model = _model(key.subject)
         per: Dict[str, ClosedLoopResult] = {}
         for v in variants:
-            per[v] = run_one(cfg, key, v, model, _W["detector"], _W["reliability"].get(key.subject), world)
+            per[v] = run_one(cfg, key, v, model, _W["detector"], _W["params"].get(key.subject), world)
         out.append((key, pack(per)))
     return out
 
@@ -395,12 +414,13 @@ def _calibration_job(job) -> Tuple[int, List[Dict[str, np.ndarray]]]:
 
     cfg = _cfg()
     models = _W.setdefault("fold_models", {})
+    if not set(fold_paths) >= set(models):  # another subject: keep only this one's fold models
+        models.clear()
     out = []
     for key in keys:
         f = fold_of(folds, key.trial)
         path = fold_paths[f]
         if path not in models:
-            models.clear()
             models[path] = load_model(path)
         world = _world(key.object_name, cfg.image_size)
         probe = ProbePolicy(make_policy("decoder/paper", cfg, models[path], _W["detector"], None))
@@ -551,7 +571,8 @@ def prepare_decoders(cfg: RunConfig, timing: Dict[str, float]) -> Tuple[Dict[int
 
 def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
               timing: Dict[str, float]) -> Dict[int, Dict[str, Any]]:
-    """Stage 3: reliability exponents per subject, fitted on held-out decodes of training trials."""
+    """Stage 3, per subject: reliability exponents fitted on held-out decodes of training trials
+    and the median GGS reach duration (the controller's timing prior)."""
     from envs.decoders import annotate, fold_models
     from envs.emg_recordings import subject_id
     from envs.progress import call_reporting_warnings
@@ -570,7 +591,7 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
             try:
                 stored = json.loads(path.read_text())
                 if stored.get("key") == want:
-                    out[s] = stored["reliability"]
+                    out[s] = {"reliability": stored["reliability"], "reach_s": stored["reach_s"]}
                     continue
             except (OSError, ValueError):
                 pass
@@ -578,10 +599,13 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
     if todo:
         jobs = []
         fold_info = {}
+        reach_s: Dict[int, float] = {}
         for s, path, want in todo:
             sid = subject_id(s)
             data = info["annotated"].get(s) or call_reporting_warnings(annotate, cache / "emg_train", sid, settings)
             folds, models = fold_models(data, settings, cfg.seed + 7919 * s)
+            fs = data.config.fs
+            reach_s[s] = float(np.median([(t.breakpoints[1] - t.breakpoints[0]) / fs for t in data.trials]))
             fold_paths = []
             for f, m in enumerate(models):
                 fp = cache / "models" / f"{sid}_fold{f}.skops"
@@ -604,19 +628,19 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
         for s, rows in decisions.items():
             cat = {k: np.concatenate([r[k] for r in rows]) for k in ("emg", "vision", "missing", "truth")}
             rel = fit_reliability(cat["emg"], cat["vision"], cat["missing"], cat["truth"])
-            out[s] = rel.to_dict()
+            out[s] = {"reliability": rel.to_dict(), "reach_s": reach_s[s]}
             path, want = fold_info[s]
-            write_json(path, json_safe({"key": want, "reliability": out[s]}))
+            write_json(path, json_safe({"key": want, **out[s]}))
     timing["calibration_s"] = time.perf_counter() - t0
     return out
 
 
-def _initargs(cfg: RunConfig, model_paths: Dict[int, str], reliabilities: Dict[int, Dict[str, Any]]) -> tuple:
+def _initargs(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dict[str, Any]]) -> tuple:
     d = cfg.to_dict()
-    return (d, {str(k): v for k, v in model_paths.items()}, {str(k): v for k, v in reliabilities.items()})
+    return (d, {str(k): v for k, v in model_paths.items()}, {str(k): v for k, v in params.items()})
 
 
-def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], reliabilities: Dict[int, Dict[str, Any]],
+def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dict[str, Any]],
                     timing: Dict[str, float]) -> Dict[str, Any]:
     """Stage 4: every test trial with every policy; stored per trial; resumes."""
     t0 = time.perf_counter()
@@ -641,7 +665,7 @@ def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], reliabilities: 
         jobs.setdefault((k.subject, k.object_name), []).append(k)
     job_list = [(ks, variants) for ks in jobs.values()]
     bar = prog.bar(len(keys), "test trials (closed loop)", "trial", cfg.progress, initial=len(keys) - len(todo))
-    for results in _imap(cfg.workers, _initargs(cfg, model_paths, reliabilities), _test_job, job_list):
+    for results in _imap(cfg.workers, _initargs(cfg, model_paths, params), _test_job, job_list):
         for key, packed in results:
             path = out_dir / key.file_name
             save_trial(path, key, run_key, packed)
@@ -666,14 +690,14 @@ def run_protocol(cfg: RunConfig) -> Dict[str, Any]:
     timing: Dict[str, float] = {}
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     model_paths, info = prepare_decoders(cfg, timing)
-    reliabilities = calibrate(cfg, info, model_paths, timing)
-    tests = run_test_trials(cfg, model_paths, reliabilities, timing)
+    params = calibrate(cfg, info, model_paths, timing)
+    tests = run_test_trials(cfg, model_paths, params, timing)
     t0 = time.perf_counter()
     pt = _preshape_times(cfg)
-    report = rep.build_report(cfg, tests["results"], pt, reliabilities, timing)
+    report = rep.build_report(cfg, tests["results"], pt, params, timing)
     timing["report_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    report["examples"] = write_examples(cfg, tests["keys"], model_paths, reliabilities)
+    report["examples"] = write_examples(cfg, tests["keys"], model_paths, params)
     timing["examples_s"] = time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - t_start
     report["timing"]["stages_s"] = timing
@@ -689,7 +713,7 @@ def _preshape_times(cfg: RunConfig) -> Dict[str, float]:
     return preshape_times(Scene([Catalog()[cfg.objects[0]]]))
 
 
-def write_examples(cfg: RunConfig, keys: Sequence[TrialKey], model_paths, reliabilities) -> List[Dict[str, Any]]:
+def write_examples(cfg: RunConfig, keys: Sequence[TrialKey], model_paths, params) -> List[Dict[str, Any]]:
     """Re-run the first ``cfg.examples`` test trials (of different objects) with the first
     decoder policy and write their videos (same seeds: the same trials as in the report)."""
     from envs.video import ExampleVideo
@@ -702,14 +726,14 @@ def write_examples(cfg: RunConfig, keys: Sequence[TrialKey], model_paths, reliab
             picks.append(k)
         if len(picks) >= cfg.examples:
             break
-    _init_worker(*_initargs(cfg, model_paths, reliabilities))
+    _init_worker(*_initargs(cfg, model_paths, params))
     out = []
     variant = f"decoder/{cfg.fusion[0]}"
     for i, k in enumerate(picks):
         world = _world(k.object_name, cfg.image_size)
         model = _model(k.subject)
         video = ExampleVideo(Path(cfg.out) / f"example_{i + 1}.mp4", cfg, k)
-        r = run_one(cfg, k, variant, model, _W["detector"], _W["reliability"].get(k.subject), world, frame_sink=video.add)
+        r = run_one(cfg, k, variant, model, _W["detector"], _W["params"].get(k.subject), world, frame_sink=video.add)
         info = video.close(r)
         out.append({"file": info["file"], "trial": asdict(k), "policy": variant, "success": r.outcome["success"],
                     "reason": r.outcome["reason"], "frames": info["frames"], "fps": info["fps"]})

@@ -22,6 +22,8 @@ and the figures, all computed from the stored closed-loop trial results.
                                 exceeds that of rest (paper: more than 700 ms before grasp onset)
     calibration                 {modality or rule: {"ece": ..., "diagram": {...}}} (15 bins)
     reliability                 {subject: fitted exponents of the reliability / bayes_filter rules}
+    controller, reach_s_ggs     {subject: the controller configuration used (its close gate scaled to
+                                 the subject's median GGS reach duration, reach_s_ggs)}
     closed_loop                 grasp_success_rate (the first decoder policy), decoder_vs_ground_truth,
                                 by_policy.{decoder, decoder/<rule>, oracle_label, ground_truth_timing}:
                                   {success_rate, n, by_label, by_family, by_subject, failure_reasons,
@@ -267,6 +269,14 @@ def targets(acc: Dict[str, Dict[str, Optional[float]]], cl: Dict[str, Any]) -> L
         best_single = max(v for v in (emg.get(col), vis.get(col)) if v is not None)
         out.append({"target": f"fusion >= each single modality ({col})", "measured": fus[col], "target_value": best_single,
                     "met": fus[col] >= best_single})
+    for mod in MODALITY_RULE:
+        row = acc.get(mod)
+        if not row:
+            continue
+        cols = [c for c in COLUMNS if row.get(c) is not None]
+        worst = min(row[c] - max(v for v in (emg.get(c), vis.get(c)) if v is not None) for c in cols)
+        out.append({"target": f"rule {MODALITY_RULE[mod]}: >= each single modality in every column (worst margin)",
+                    "measured": worst, "target_value": 0.0, "met": worst >= 0, "unit": "pts"})
     sm = acc.get("fusion_smoothed", {}).get("reach")
     if sm is not None and fus.get("reach") is not None:
         out.append({"target": "smoothed fusion >= fusion (reach)", "measured": sm, "target_value": fus["reach"],
@@ -283,12 +293,13 @@ def targets(acc: Dict[str, Dict[str, Optional[float]]], cl: Dict[str, Any]) -> L
     med = dec.get("actuation_margin_ms", {}).get("median") if dec else None
     if med is not None:
         out.append({"target": "median actuation margin > 0 ms (decoder policy)", "measured": med, "target_value": 0.0,
-                    "met": med > 0})
+                    "met": med > 0, "unit": "ms"})
     return out
 
 
 def build_report(cfg, results: Sequence[Dict[str, Any]], preshape_time_ms: Dict[str, float],
-                 reliabilities: Dict[int, Dict[str, Any]], timing: Dict[str, float]) -> Dict[str, Any]:
+                 params: Dict[int, Dict[str, Any]], timing: Dict[str, float]) -> Dict[str, Any]:
+    from envs import protocol_run as pr
     from envs.protocol_run import policy_names
 
     variants = policy_names(cfg)
@@ -340,7 +351,9 @@ def build_report(cfg, results: Sequence[Dict[str, Any]], preshape_time_ms: Dict[
         "accuracy_over_time": course,
         "first_crossing_ms": first_crossing_ms(course),
         "calibration": calibration(results, main),
-        "reliability": {f"s{k}": v for k, v in reliabilities.items()},
+        "reliability": {f"s{k}": v["reliability"] for k, v in params.items()},
+        "controller": {f"s{k}": pr.subject_controller(cfg, v).to_dict() for k, v in params.items()},
+        "reach_s_ggs": {f"s{k}": v.get("reach_s") for k, v in params.items()},
         "closed_loop": cl,
         "timing": {"decoder_step_ms": {"p50": float(np.percentile(lat, 50)) if len(lat) else None,
                                        "p99": float(np.percentile(lat, 99)) if len(lat) else None,
@@ -423,7 +436,9 @@ def markdown(report: Dict[str, Any]) -> str:
                           for s, r in report["reliability"].items()) + ".", "", "## Targets", "",
               "| target | measured | target | met |", "|---|---|---|---|"]
     for t in report["targets"]:
-        fmt = (lambda x: f"{x:.0f} ms") if "ms" in t["target"] else (lambda x: f"{100 * x:.1f}%")
+        unit = t.get("unit", "%")
+        fmt = ((lambda x: f"{x:.0f} ms") if unit == "ms" else
+               (lambda x: f"{100 * x:+.1f} pts") if unit == "pts" else (lambda x: f"{100 * x:.1f}%"))
         lines.append(f"| {t['target']} | {fmt(t['measured'])} | {fmt(t['target_value'])} | "
                      f"{'yes' if t['met'] else 'no'} |")
     st = report["timing"]["stages_s"]

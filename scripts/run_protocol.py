@@ -54,6 +54,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--grip-wait", type=float, default=0.0, metavar="S",
                    help="the person waits up to S seconds at the object for the grip to settle before lifting "
                         "(default 0: the arm lifts on schedule, so a late close fails)")
+    p.add_argument("--adapt-timing", action="store_true",
+                   help="scale the controller's close gate to each subject's median GGS reach duration (default: "
+                        "the fixed gate of envs/controller.py; GGS mis-segments some subjects)")
     p.add_argument("--detector", default=None, help="detector checkpoint (default assets/models/detector.pt)")
     p.add_argument("--examples", type=int, default=2, help="example-trial videos to write (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -70,7 +73,7 @@ def main(argv=None) -> int:
                     sessions=tuple(args.sessions) if args.sessions else None,
                     fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed, workers=args.workers,
                     emg_preset=args.emg_preset, vision_every=args.vision_every, selection=args.selection,
-                    grip_wait_s=args.grip_wait, detector=args.detector, examples=args.examples,
+                    grip_wait_s=args.grip_wait, adapt_timing=args.adapt_timing, detector=args.detector, examples=args.examples,
                     progress=not args.no_progress)
     try:
         report = run_protocol(cfg)
