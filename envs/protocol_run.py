@@ -600,6 +600,7 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
         jobs = []
         fold_info = {}
         reach_s: Dict[int, float] = {}
+        prep = prog.bar(len(todo), "calibration: GGS + fold models", "subject", cfg.progress)
         for s, path, want in todo:
             sid = subject_id(s)
             data = info["annotated"].get(s) or call_reporting_warnings(annotate, cache / "emg_train", sid, settings)
@@ -619,6 +620,8 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
             for k in keys:
                 by_obj.setdefault(k.object_name, []).append(k)
             jobs += [(s, ks, fold_paths, folds) for ks in by_obj.values()]
+            prep.update(1)
+        prep.close()
         decisions: Dict[int, List[Dict[str, np.ndarray]]] = {s: [] for s, _, _ in todo}
         bar = prog.bar(len(jobs), "calibration: training trials, held-out decodes", "object", cfg.progress)
         for s, rows in _imap(cfg.workers, _initargs(cfg, model_paths, {}), _calibration_job, jobs):
