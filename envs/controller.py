@@ -46,7 +46,7 @@ subject), so the close is gated by time since the reach was detected: expected c
 0.885 with a 0.95 s deadline, 0.905 with these (0.70 / 0.85 s; median close +32 ms, p10 -56,
 p90 +146); the deadline fires in 48 % of the trials, and the deadline alone would give 0.878.
 Open: P(return) >= 0.30 without debouncing lands 160 ms (median, p10 96, p90 238) after the
-release onset, expected open success 0.95.  A per-subject gate from GGS reach durations
+release onset, expected open success 0.96.  A per-subject gate from GGS reach durations
 (``envs.protocol_run.REACH_GATE``, ``--adapt-timing``) is available but off: GGS mis-segments
 some subjects (subject 4: median GGS reach 1.54 s against a true 0.83 s).
 """

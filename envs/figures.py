@@ -125,7 +125,7 @@ def margin_histogram(report: Dict[str, Any], results_margins: Dict[str, Any], pa
         if len(vals):
             ax[1].hist(vals, bins=np.arange(-400, 601, 25), alpha=0.5, label=v)
     ax[1].axvline(0, color="k", lw=0.8)
-    ax[1].axvspan(-50, 150, color="g", alpha=0.08, label="close tolerated (study)")
+    ax[1].axvspan(-50, 100, color="g", alpha=0.08, label=">= 90% success (tolerance study)")
     ax[1].set_xlabel("close acts at (ms from grasp onset)")
     ax[1].legend(fontsize=8)
     fig.tight_layout()

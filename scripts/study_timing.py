@@ -137,12 +137,11 @@ def tolerance(args) -> int:
 
 
 def _runs(mask: np.ndarray) -> np.ndarray:
-    out = np.zeros(len(mask), int)
-    c = 0
-    for i, m in enumerate(mask):
-        c = c + 1 if m else 0
-        out[i] = c
-    return out
+    """Length of the run of True ending at each index (0 where False)."""
+    mask = np.asarray(mask, bool)
+    idx = np.arange(len(mask))
+    last_false = np.maximum.accumulate(np.where(~mask, idx, -1))
+    return idx - last_false
 
 
 def _ema(x: np.ndarray, f: float) -> np.ndarray:
@@ -154,14 +153,20 @@ def _ema(x: np.ndarray, f: float) -> np.ndarray:
     return out
 
 
-def close_time(t, p, th, k, sm, after, deadline, reach=(0.5, 2)):
-    """envs.controller's close rule on one trial's decisions: (act time, decision index)."""
-    rr = np.flatnonzero(_runs(p[:, 1] >= reach[0]) >= reach[1])
-    if not len(rr):
+def close_time(t, p, th, k, sm, after, deadline, reach=(0.5, 2), cache=None):
+    """envs.controller's close rule on one trial's decisions: (act time, decision index).
+    ``cache`` (a dict per trial) keeps the reach detection and the smoothed P(grasp)."""
+    cache = {} if cache is None else cache
+    if "reach" not in cache:
+        rr = np.flatnonzero(_runs(p[:, 1] >= reach[0]) >= reach[1])
+        cache["reach"] = int(rr[0]) if len(rr) else None
+    ir = cache["reach"]
+    if ir is None:
         return None, None
-    ir = rr[0]
     since = t - t[ir]
-    g = _runs(_ema(p[:, 2], sm) >= th)
+    if ("ema", sm) not in cache:
+        cache[("ema", sm)] = _ema(p[:, 2], sm)
+    g = _runs(cache[("ema", sm)] >= th)
     ok = (np.arange(len(t)) > ir) & (((since >= after - 1e-9) & (g >= k)) | (since >= deadline - 1e-9))
     i = np.flatnonzero(ok)
     return (t[i[0]] + LAT_CMD, i[0]) if len(i) else (None, None)
@@ -202,12 +207,13 @@ def controller(args) -> int:
             rows.append((s, t.ends / c.fs + LAT_EMG, m.phase_proba(f), t.onsets["grasp"] / c.fs,
                          t.onsets["return"] / c.fs, (t.onsets["grasp"] - t.onsets["reach"]) / c.fs))
         print(f"subject {s}: {len(data.trials)} training trials decoded", file=sys.stderr)
+    caches = [dict() for _ in rows]
     grid = []
     for th, k, sm, after, deadline in itertools.product((0.3, 0.35, 0.4, 0.45, 0.5), (1, 2, 3, 4), (0.0, 0.3, 0.5, 0.7),
                                                         (0.6, 0.65, 0.7, 0.75), (0.85, 0.9, 0.95, 1.0, 1.05, 9.0)):
         e, offs = [], []
-        for _, t, p, g, _, _ in rows:
-            tc, _ = close_time(t, p, th, k, sm, after, deadline)
+        for (_, t, p, g, _, _), cache in zip(rows, caches):
+            tc, _ = close_time(t, p, th, k, sm, after, deadline, cache=cache)
             off = 2000.0 if tc is None else 1000 * (tc - g)
             offs.append(off)
             e.append(float(np.interp(off, cx, cy)))
@@ -219,9 +225,9 @@ def controller(args) -> int:
     opens = []
     for th, k, after in itertools.product((0.25, 0.3, 0.35, 0.4, 0.45, 0.5), (1, 2, 3), (0.2, 0.3, 0.4)):
         e, offs = [], []
-        for _, t, p, g, ret, _ in rows:
+        for (_, t, p, g, ret, _), cache in zip(rows, caches):
             tc, ic = close_time(t, p, best["grasp_threshold"], best["grasp_windows"], best["grasp_smoothing"],
-                                best["grasp_after_s"], best["grasp_deadline_s"])
+                                best["grasp_after_s"], best["grasp_deadline_s"], cache=cache)
             to = None if tc is None else open_time(t, p, ic, tc, th, k, after)
             off = 2000.0 if to is None else 1000 * (to - ret)
             offs.append(off)
