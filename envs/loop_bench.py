@@ -160,10 +160,7 @@ def measure(cfg, model_path: str, n_trials: int = 4, log=print) -> Dict[str, Any
         "reference_policies_ms_per_step": {v: 1000.0 * float(np.mean(x)) for v, x in ref_step.items()},
         "part_detail_ms": {k: _ms(v) for k, v in parts.items()},
     })
-    w = pr._W.get("scene")
-    if w is not None:
-        w.close()
-        pr._W["scene"] = None
+    pr._close_worlds()
     return res
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any, Dict, List, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -142,31 +142,47 @@ class _PhaseDecodedPolicy:
         return end / self.decoder.config.fs + self.latencies.emg_s, out.gesture_proba[-1], out.phase_proba[-1]
 
 
-class DecoderPolicy(_PhaseDecodedPolicy):
-    """EMG + gaze + detector + fusion + controller, on observations only (module doc).
+@dataclass
+class Intent:
+    """The decoders' outputs of one 32 ms decision (what the environment's ``intent``
+    observation mode shows): EMG gesture (14) and phase (4) probabilities, the vision evidence
+    of both gaze selections (13 each, with their missing flags), and every fusion rule's output."""
 
-    ``rules``: fusion rules by name (all are computed and logged every decision); ``drive``
-    names the one whose output preshapes the hand.  ``selection`` picks the gaze selection that
-    feeds fusion (``paper`` or ``thresholded``; both are logged)."""
+    t: float
+    gesture: np.ndarray
+    phase: np.ndarray
+    vision: Any  # evidence of the selection that feeds fusion (None before the first frame)
+    vision_paper: Any
+    vision_thresholded: Any
+    fused: Dict[str, np.ndarray]
 
-    name = "decoder"
-    needs_frames = True
+    @staticmethod
+    def probs(ev) -> np.ndarray:
+        return np.asarray(ev.probs, float) if ev is not None else UNIFORM.copy()
 
-    def __init__(self, emg_model, detector, rules: Dict[str, FusionRule], drive: str,
-                 controller: ControllerConfig = ControllerConfig(), latencies: Latencies = Latencies(),
+    @staticmethod
+    def missing(ev) -> bool:
+        return True if ev is None else bool(ev.missing)
+
+
+class IntentDecoder:
+    """Streaming EMG decoder + detector with gaze selection + fusion rules: observations in,
+    :class:`Intent` out, once per EMG window (every 32 ms after the first 320 ms).  Nothing here
+    drives the hand; :class:`DecoderPolicy` adds the controller."""
+
+    def __init__(self, emg_model, detector, rules: Dict[str, FusionRule], latencies: Latencies = Latencies(),
                  selection: str = "paper") -> None:
-        super().__init__(emg_model, controller, latencies)
-        if drive not in rules:
-            raise ValueError(f"drive rule {drive!r} is not among the rules {sorted(rules)}")
         if selection not in SELECTIONS:
             raise ValueError(f"selection must be one of {sorted(SELECTIONS)}, got {selection!r}")
+        self.decoder = StreamingDecoder(emg_model)
         self.detector = detector
         self.rules = rules
-        self.drive = drive
+        self.latencies = latencies
         self.selection = selection
+        self.reset()
 
     def reset(self) -> None:
-        self._reset_common(list(self.rules))
+        self.decoder.reset()
         for r in self.rules.values():
             r.reset()
         self._gaze: Tuple[np.ndarray, float] = (np.full(2, np.nan), 0.0)
@@ -192,32 +208,70 @@ class DecoderPolicy(_PhaseDecodedPolicy):
             self._current = self._queue.pop(0)[1]
         return self._current
 
-    def act(self, obs: StepObservation) -> List[TimedCommand]:
+    def step(self, obs: StepObservation) -> Optional[Intent]:
+        """Feed one step's observation; the decision of the window that ended in it, if any."""
         self._see(obs)
-        dec = self._emg_decision(obs)
-        if dec is None:
+        out = self.decoder.push(obs.emg)
+        if len(out) == 0:
+            return None
+        t = int(out.ends[-1]) / self.decoder.config.fs + self.latencies.emg_s
+        gesture, phase = out.gesture_proba[-1], out.phase_proba[-1]
+        vis = self._vision_at(t)
+        chosen = vis.get(self.selection)
+        ev = Evidence(gesture, Intent.probs(chosen), Intent.missing(chosen), t)
+        fused = {name: rule.update(ev) for name, rule in self.rules.items()}
+        return Intent(t, gesture, phase, chosen, vis.get("paper"), vis.get("thresholded"), fused)
+
+
+class DecoderPolicy(_PhaseDecodedPolicy):
+    """EMG + gaze + detector + fusion + controller, on observations only (module doc).
+
+    ``rules``: fusion rules by name (all are computed and logged every decision); ``drive``
+    names the one whose output preshapes the hand.  ``selection`` picks the gaze selection that
+    feeds fusion (``paper`` or ``thresholded``; both are logged)."""
+
+    name = "decoder"
+    needs_frames = True
+
+    def __init__(self, emg_model, detector, rules: Dict[str, FusionRule], drive: str,
+                 controller: ControllerConfig = ControllerConfig(), latencies: Latencies = Latencies(),
+                 selection: str = "paper") -> None:
+        super().__init__(emg_model, controller, latencies)
+        if drive not in rules:
+            raise ValueError(f"drive rule {drive!r} is not among the rules {sorted(rules)}")
+        self.intent = IntentDecoder(emg_model, detector, rules, latencies, selection)
+        self.detector = detector
+        self.rules = rules
+        self.drive = drive
+        self.selection = selection
+
+    @property
+    def last_frame_evidence(self) -> Dict[str, Any]:
+        return self.intent.last_frame_evidence
+
+    def _see(self, obs: StepObservation) -> None:
+        self.intent._see(obs)
+
+    def reset(self) -> None:
+        self._reset_common(list(self.rules))
+        self.intent.reset()
+
+    def act(self, obs: StepObservation) -> List[TimedCommand]:
+        it = self.intent.step(obs)
+        if it is None:
             self.log.add(t=obs.t1, decided=False, emg=np.full(14, np.nan), phase=np.full(4, np.nan),
                          vision=np.full(N_LABELS, np.nan), vision_missing=True, vision_reason=-1,
                          vision_thr=np.full(N_LABELS, np.nan), vision_thr_missing=True,
                          state=self.controller.state_id, preshape=self.controller.label, fused={})
             return []
-        t, gesture, phase = dec
-        vis = self._vision_at(t)
-        chosen = vis.get(self.selection)
-        v_probs = chosen.probs if chosen is not None else UNIFORM
-        v_missing = True if chosen is None else bool(chosen.missing)
-        ev = Evidence(gesture, np.asarray(v_probs, float), v_missing, t)
-        fused = {name: rule.update(ev) for name, rule in self.rules.items()}
-        cmds = self.controller.update(t, phase, fused[self.drive])
-        p = vis.get("paper")
-        th = vis.get("thresholded")
-        self.log.add(t=t, decided=True, emg=gesture, phase=phase,
-                     vision=p.probs if p is not None else UNIFORM, vision_missing=True if p is None else p.missing,
+        cmds = self.controller.update(it.t, it.phase, it.fused[self.drive])
+        p, th = it.vision_paper, it.vision_thresholded
+        self.log.add(t=it.t, decided=True, emg=it.gesture, phase=it.phase, vision=Intent.probs(p),
+                     vision_missing=Intent.missing(p),
                      vision_reason=REASONS.index(p.reason) if p is not None else REASONS.index("no_detection"),
-                     vision_thr=th.probs if th is not None else UNIFORM,
-                     vision_thr_missing=True if th is None else th.missing,
-                     state=self.controller.state_id, preshape=self.controller.label, fused=fused)
-        return self._timed(cmds, t)
+                     vision_thr=Intent.probs(th), vision_thr_missing=Intent.missing(th),
+                     state=self.controller.state_id, preshape=self.controller.label, fused=it.fused)
+        return self._timed(cmds, it.t)
 
 
 class OracleLabelPolicy(_PhaseDecodedPolicy):

@@ -49,6 +49,7 @@ from envs.controller import ControllerConfig
 from envs.policy import (SELECTIONS, DecoderPolicy, GroundTruthTimingPolicy, Latencies, OracleLabelPolicy,
                          TimedCommand, TrialTruth)
 from envs.sources import REPO_ROOT, source_fingerprint
+from envs.world import World, WorldCache
 from intent.fileio import atomic_path, json_safe
 from intent.fusion import RULES, fit_reliability, rules_from_config
 from intent.taxonomy import GRASP_LABELS
@@ -253,7 +254,7 @@ def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_
     _W["model_paths"] = {int(k): v for k, v in model_paths.items()}
     _W["params"] = {int(k): v for k, v in subject_params.items()}
     _W["models"] = {}
-    _W["scene"] = None
+    _close_worlds()
 
 
 def _cfg() -> RunConfig:
@@ -275,31 +276,19 @@ def _model(subject: int):
     return _W["models"][subject]
 
 
-class _World:
-    """The compiled scene, its renderer and gaze generator for one object (rebuilt per object)."""
-
-    def __init__(self, spec, size: Tuple[int, int]) -> None:
-        from sim.gaze import GazeSynth
-        from sim.render import Renderer
-        from sim.scene import Scene
-
-        self.name = spec.name
-        self.scene = Scene([spec])
-        self.gaze = GazeSynth(self.scene)
-        self.renderer = Renderer(self.scene, width=size[0], height=size[1])
-
-    def close(self) -> None:
-        self.renderer.close()
+def _world(name: str, size: Tuple[int, int]) -> World:
+    cache = _W.get("worlds")
+    if cache is None or cache.size != size:
+        if cache is not None:
+            cache.close()
+        cache = _W["worlds"] = WorldCache(_W["catalog"], capacity=1, size=size)
+    return cache.get(name)
 
 
-def _world(name: str, size: Tuple[int, int]) -> _World:
-    w = _W.get("scene")
-    if w is None or w.name != name:
-        if w is not None:
-            w.close()
-        w = _World(_W["catalog"][name], size)
-        _W["scene"] = w
-    return w
+def _close_worlds() -> None:
+    cache = _W.pop("worlds", None)
+    if cache is not None:
+        cache.close()
 
 
 def _session_times(cfg: RunConfig) -> Dict[Tuple[str, int, int], float]:
@@ -368,7 +357,7 @@ class ProbePolicy:
         return self.truth_policy.act(obs, truth)
 
 
-def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, world: _World,
+def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, world: World,
             frame_sink=None) -> ClosedLoopResult:
     """One trial with one policy (used by workers and for the example videos)."""
     from envs.sensors import TrialSensors
@@ -740,8 +729,5 @@ def write_examples(cfg: RunConfig, keys: Sequence[TrialKey], model_paths, params
         info = video.close(r)
         out.append({"file": info["file"], "trial": asdict(k), "policy": variant, "success": r.outcome["success"],
                     "reason": r.outcome["reason"], "frames": info["frames"], "fps": info["fps"]})
-    w = _W.get("scene")
-    if w is not None:
-        w.close()
-        _W["scene"] = None
+    _close_worlds()
     return out

@@ -152,7 +152,7 @@ class HandController:
     The controller reads only the hand's own sensors (motor positions, speeds, torques).
     """
 
-    OPEN, PRESHAPE, CLOSE = "open", "preshape", "close"
+    OPEN, PRESHAPE, CLOSE, DIRECT = "open", "preshape", "close", "direct"
     #: position-loop gain, 1/s (commanded speed per radian of error)
     POSITION_GAIN = 25.0
     #: torque (N m) above which a commanded motor that has slowed down counts as stalled
@@ -227,6 +227,17 @@ class HandController:
         self.goal = np.where(shape.closing, shape.close, shape.posture)
         self.latched[:] = False
         self.close_time = 0.0
+
+    def set_targets(self, goal: np.ndarray) -> None:
+        """Direct position targets for every motor (a learned low-level controller): the
+        position loop drives them at the motors' speeds, clipped to the joints' ranges; no
+        preshape table and no stall-and-hold latching (the motors push until their torque limit)."""
+        g = np.asarray(goal, dtype=float).reshape(-1)
+        if g.shape != (len(self.act_ids),) or not np.all(np.isfinite(g)):
+            raise ValueError(f"motor targets must be {len(self.act_ids)} finite numbers (one per motor), got {goal!r}")
+        self.mode, self.label = self.DIRECT, 0
+        self.goal = np.clip(g, self.joint_range[:, 0], self.joint_range[:, 1])
+        self.latched[:] = False
 
     # --- firmware loop ----------------------------------------------------------------------
     def step(self, data: mujoco.MjData, dt: float) -> None:

@@ -417,6 +417,7 @@ class TrialStepper:
         self.ctrl = np.empty((n, nu)) if self.record else None
         self.qpos_hand = np.empty((n, len(self.hand.qpos_adr))) if self.record else None
         self.pending: List[Command] = []
+        self.pending_targets: List[Tuple[int, np.ndarray]] = []
         self.applied: List[Command] = []
         self.k = 0
         self.delay_steps = 0
@@ -445,6 +446,15 @@ class TrialStepper:
                 raise ValueError(f"unknown hand command {cmd!r}; commands are {', '.join(HAND_COMMANDS)}")
             self.pending.append((step, cmd, lab))
         self.pending.sort(key=lambda c: c[0])  # stable: same-step commands keep their order
+
+    def set_targets(self, goal: np.ndarray, step: Optional[int] = None) -> None:
+        """Direct motor targets (``HandController.set_targets``) from physics step ``step``
+        (default: the next one); recorded in :attr:`applied` as ``(k, "targets", -1)``."""
+        g = np.asarray(goal, dtype=float).copy()
+        if g.shape != (len(self.hand.act_ids),):
+            raise ValueError(f"motor targets must have {len(self.hand.act_ids)} entries, got shape {g.shape}")
+        self.pending_targets.append((self.k if step is None else int(step), g))
+        self.pending_targets.sort(key=lambda x: x[0])
 
     def step(self, commands: Sequence[Command] = (), on_step: Optional[Callable[[int], None]] = None) -> None:
         """Advance one control step (fewer physics steps at the very end of the trial)."""
@@ -500,6 +510,9 @@ class TrialStepper:
             self.touched = True
             # hold the hand where it is now (the commanded target runs slightly ahead of it)
             mo.hold_height(k, float(d.xpos[scene.socket_body][2]) - TOUCH_PRESS)
+        while self.pending_targets and self.pending_targets[0][0] <= k:
+            self.hand.set_targets(self.pending_targets.pop(0)[1])
+            self.applied.append((k, "targets", -1))
         while self.pending and self.pending[0][0] <= k:
             _, cmd, lab = self.pending.pop(0)
             self._apply(cmd, lab)
