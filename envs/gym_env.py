@@ -28,6 +28,18 @@ CLOSE_TOLERANCE_MS = (-2000, -400, -300, -200, -150, -100, -50, 0, 50, 100, 150,
 CLOSE_TOLERANCE = (0.0, 0.0, 0.115, 0.135, 0.308, 0.615, 0.904, 1.0, 0.981, 0.904, 0.865, 0.788, 0.481, 0.0)
 
 
+def decoder_run_config(cache, subjects: int, objects: Sequence[str], sessions: Sequence[str], seed: int,
+                       emg_preset: str = "default", vision_every: int = 2, detector: Optional[str] = None):
+    """The protocol-run configuration whose cached decoders (``cache``) an env's intent mode
+    uses: the same subjects, objects, sessions and seed, so the models are trained on exactly
+    the env's training trials."""
+    from envs.protocol_run import RunConfig
+
+    return RunConfig(preset="quick", out=str(cache), cache=str(cache), subjects=int(subjects), objects=tuple(objects),
+                     sessions=tuple(sessions), seed=int(seed), emg_preset=emg_preset, vision_every=int(vision_every),
+                     workers=1, detector=detector, progress=False).resolved()
+
+
 class _FrameSource:
     """A renderer-like view of a world at a fixed size (several sizes share one GL context)."""
 
@@ -145,6 +157,7 @@ class ProstheticGraspEnv(gym.Env):
     | detector | None | intent mode: checkpoint (default assets/models/detector.pt) |
     | worlds | 8 | compiled object scenes (and renderers) kept per process |
     | action_latency_s | 0.012 | when an action acts after the start of its step |
+    | torch_threads | 1 | intent mode: torch threads of the process (the detector); None leaves torch alone |
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1.0 / 0.032}
@@ -154,7 +167,8 @@ class ProstheticGraspEnv(gym.Env):
                  sessions: Sequence[str] = ("cw", "ccw"), split: str = "train", episode: str = "trial", seed: int = 0,
                  emg_preset: str = "default", vision_every: int = 2, fusion: str = "paper_smoothed",
                  grip_wait_s: float = 0.0, decoder_cache: Optional[str] = "out/env_cache", detector: Optional[str] = None,
-                 worlds: int = 8, action_latency_s: float = 0.012, success_reward: float = 1.0,
+                 worlds: int = 8, action_latency_s: float = 0.012, torch_threads: Optional[int] = 1,
+                 success_reward: float = 1.0,
                  preshape_reward: float = 0.01, timing_reward: float = 0.5, command_cost: float = 0.01) -> None:
         from envs.world import WorldCache
         from intent.fusion import RULES
@@ -197,6 +211,7 @@ class ProstheticGraspEnv(gym.Env):
         self.emg_preset, self.vision_every, self.fusion = emg_preset, int(vision_every), fusion
         self.grip_wait_s = float(grip_wait_s)
         self.decoder_cache, self.detector_path = decoder_cache, detector
+        self.torch_threads = torch_threads
         self.action_latency_s = float(action_latency_s)
         self.weights = {"success": float(success_reward), "preshape": float(preshape_reward),
                         "timing": float(timing_reward), "command": float(command_cost)}
@@ -267,12 +282,8 @@ class ProstheticGraspEnv(gym.Env):
         return self._subject_emg[subject]
 
     def _run_config(self):
-        from envs.protocol_run import RunConfig
-
-        return RunConfig(preset="quick", out=str(self.decoder_cache), cache=str(self.decoder_cache),
-                         subjects=self.n_subjects, objects=tuple(self.objects), sessions=self.sessions,
-                         seed=self.protocol_seed, emg_preset=self.emg_preset, vision_every=self.vision_every,
-                         workers=1, detector=self.detector_path, progress=False).resolved()
+        return decoder_run_config(self.decoder_cache, self.n_subjects, self.objects, self.sessions, self.protocol_seed,
+                                  self.emg_preset, self.vision_every, self.detector_path)
 
     def _decoders_for(self, subject: int):
         """The subject's IntentDecoder (models trained on training trials on first use, cached)."""
@@ -281,6 +292,12 @@ class ProstheticGraspEnv(gym.Env):
             from intent.emg.classifier import load_model
             from intent.vision.detector import Detector
 
+            if self.torch_threads:
+                import torch
+
+                # one env per core: torch's default thread pool per process oversubscribes the
+                # CPUs when several envs run side by side (40x slower detection measured)
+                torch.set_num_threads(int(self.torch_threads))
             cfg = self._run_config()
             paths, info = pr.prepare_decoders(cfg, {})
             params = {}

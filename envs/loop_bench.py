@@ -176,3 +176,69 @@ def paper_estimate(loop_ms_per_step: float, oracle_ms: float, gt_ms: float, work
     cpu_s = steps * (test * (loop_ms_per_step + oracle_ms + gt_ms) + calib * loop_ms_per_step) / 1000.0
     return {"test_trials": test, "calibration_trials": calib, "cpu_s_closed_loop": cpu_s,
             "wall_min_closed_loop_estimate": cpu_s / workers / 60.0, "workers": workers}
+
+
+def measure_env(env_kwargs: Dict[str, Any], steps: int = 500, resets: int = 10, seed: int = 0) -> Dict[str, Any]:
+    """Steps per second of one ``ProstheticGraspEnv`` (random discrete actions, autoreset) and
+    its reset cost, after one warm-up episode."""
+    from envs.gym_env import ProstheticGraspEnv
+
+    env = ProstheticGraspEnv(**env_kwargs)
+    rng = np.random.default_rng(seed)
+
+    def act():
+        if env.action_mode == "discrete":
+            return np.array([rng.integers(14), rng.integers(4)])
+        return rng.uniform(-1, 1, 8).astype(np.float32)
+
+    env.reset(seed=seed)
+    done = False
+    while not done:  # warm-up: worlds, renderer, decoders
+        _, _, done, _, _ = env.step(act())
+    step_t: List[float] = []
+    env.reset(seed=seed + 1)
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        _, _, done, _, _ = env.step(act())
+        step_t.append(time.perf_counter() - t0)
+        if done:
+            env.reset()
+    reset_t = []
+    for i in range(resets):
+        t0 = time.perf_counter()
+        env.reset(seed=seed + 100 + i)
+        reset_t.append(time.perf_counter() - t0)
+    env.close()
+    per = float(np.mean(step_t))
+    return {"ms_per_step": 1000.0 * per, "steps_per_s": 1.0 / per, "real_time_factor": STEP_S / per,
+            "step_ms": _ms(step_t), "reset_ms": _ms(reset_t), "kwargs": {k: v for k, v in env_kwargs.items()}}
+
+
+def _vector_env_fn(kwargs):
+    def make():
+        import gymnasium as gym
+
+        import envs
+
+        return gym.make(envs.ENV_ID, **kwargs)
+    return make
+
+
+def measure_vector(env_kwargs: Dict[str, Any], workers: int, steps: int = 300, seed: int = 0) -> Dict[str, Any]:
+    """Environment steps per second (summed over the workers) of an ``AsyncVectorEnv`` with
+    ``workers`` spawned processes."""
+    import gymnasium as gym
+
+    vec = gym.vector.AsyncVectorEnv([_vector_env_fn(env_kwargs) for _ in range(workers)], context="spawn")
+    try:
+        rng = np.random.default_rng(seed)
+        vec.reset(seed=[seed + i for i in range(workers)])
+        for _ in range(140):  # warm-up past the first episode
+            vec.step(np.stack([[rng.integers(14), rng.integers(4)] for _ in range(workers)]))
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            vec.step(np.stack([[rng.integers(14), rng.integers(4)] for _ in range(workers)]))
+        dt = time.perf_counter() - t0
+    finally:
+        vec.close()
+    return {"workers": workers, "env_steps_per_s": workers * steps / dt, "real_time_factor": workers * steps * STEP_S / dt}

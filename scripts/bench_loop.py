@@ -11,6 +11,10 @@ loop's ratio to the sum of its parts' floors (target >= 0.85), the decoder polic
 step p50/p99, and the wall time of the paper preset on 2 workers: measured when --paper-report
 names its report.json, else estimated from the per-step costs measured here.  The EMG model is
 trained on the quick preset's training trials into --cache first (about 20 s, reused).
+With --env (default on) it also times the Gymnasium environment on one core: steps per second
+in the raw observation mode at the default RL image size (128x72, target >= 5x real time) and at
+480x270, and in the intent mode; reset cost; and AsyncVectorEnv throughput on 1 and 2 spawned
+workers (target: 2 workers >= 1.8x one; the workers may use every CPU).
 Timings are wall-clock; run on an idle machine.
 """
 
@@ -27,6 +31,8 @@ from intent.fileio import run_metadata, write_json
 TARGET_RT = 2.0
 TARGET_FLOOR_RATIO = 0.85
 TARGET_PAPER_MIN = 60.0
+TARGET_ENV_RT = 5.0
+TARGET_VECTOR_SPEEDUP = 1.8
 
 
 def parse_args(argv=None):
@@ -38,11 +44,21 @@ def parse_args(argv=None):
     p.add_argument("--detector", default=None, help="detector checkpoint (default assets/models/detector.pt)")
     p.add_argument("--paper-report", default=None, help="report.json of a paper-preset run: its measured wall time")
     p.add_argument("--cpus", type=int, default=1, help="pin to this many CPUs (0: leave alone; default 1)")
+    p.add_argument("--no-env", action="store_true", help="skip the Gymnasium environment measurements")
+    p.add_argument("--env-steps", type=int, default=500, help="environment steps per measurement (default 500)")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    all_cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    vector = None
+    if not args.no_env:
+        # the vector-env workers are spawned before pinning, so they may use every CPU
+        from envs import loop_bench as lb
+
+        kw = dict(objects=["water_bottle", "die", "basket", "marker"], sessions=("cw",), worlds=4)
+        vector = [lb.measure_vector(kw, w, steps=args.env_steps // 2) for w in (1, 2)]
     if args.cpus > 0:
         os.environ.setdefault("LP_NUM_THREADS", str(args.cpus))
         if hasattr(os, "sched_setaffinity"):
@@ -74,6 +90,22 @@ def main(argv=None) -> int:
                              "ratio": TARGET_PAPER_MIN / paper_min if paper_min else None,
                              "source": "measured" if "measured_total_min" in res["paper_preset"] else "estimate"},
     }
+    if not args.no_env:
+        kw = dict(objects=["water_bottle", "die", "basket", "marker"], sessions=("cw",), worlds=4)
+        env_res = {
+            "raw_default": loop_bench.measure_env({**kw}, steps=args.env_steps),
+            "raw_480x270": loop_bench.measure_env({**kw, "image_size": (480, 270)}, steps=args.env_steps),
+            "intent": loop_bench.measure_env({**kw, "obs_mode": "intent", "decoder_cache": args.cache + "/env"},
+                                             steps=args.env_steps),
+            "vector": vector, "vector_speedup_2_vs_1": vector[1]["env_steps_per_s"] / vector[0]["env_steps_per_s"],
+            "vector_cpus": all_cpus,
+        }
+        res["env"] = env_res
+        res["targets"]["env_real_time_factor_default_size"] = {
+            "measured": env_res["raw_default"]["real_time_factor"], "target": TARGET_ENV_RT,
+            "ratio": env_res["raw_default"]["real_time_factor"] / TARGET_ENV_RT}
+        res["targets"]["vector_speedup"] = {"measured": env_res["vector_speedup_2_vs_1"], "target": TARGET_VECTOR_SPEEDUP,
+                                            "ratio": env_res["vector_speedup_2_vs_1"] / TARGET_VECTOR_SPEEDUP}
     res["metadata"] = run_metadata(args, cpus=sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None)
     write_json(args.json, res)
     f = res["floors_ms_per_step"]
@@ -85,9 +117,19 @@ def main(argv=None) -> int:
     print(f"ratio to the floor sum {res['ratio_to_floor']:.2f} (target {TARGET_FLOOR_RATIO})")
     lat = res["policy_latency_ms"]
     print(f"decoder policy latency per step p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms")
-    print(f"reference policies (ms/step): " + ", ".join(f"{k} {v:.2f}" for k, v in ref.items()))
+    print("reference policies (ms/step): " + ", ".join(f"{k} {v:.2f}" for k, v in ref.items()))
     print(f"paper preset on 2 workers: {paper_min:.0f} min ({res['targets']['paper_preset_min']['source']}; "
           f"target {TARGET_PAPER_MIN:.0f} min)")
+    if "env" in res:
+        e = res["env"]
+        for name in ("raw_default", "raw_480x270", "intent"):
+            r = e[name]
+            print(f"env {name:12s}: {r['ms_per_step']:.2f} ms/step = {r['real_time_factor']:.2f}x real time; "
+                  f"reset p50 {r['reset_ms']['p50']:.1f} ms")
+        print(f"env target (raw, 128x72): {TARGET_ENV_RT}x, ratio {e['raw_default']['real_time_factor'] / TARGET_ENV_RT:.2f}")
+        print("AsyncVectorEnv: " + ", ".join(f"{v['workers']} worker(s) {v['env_steps_per_s']:.0f} steps/s"
+                                             for v in e["vector"])
+              + f"; 2 vs 1: {e['vector_speedup_2_vs_1']:.2f}x (target {TARGET_VECTOR_SPEEDUP}x)")
     print(f"wrote {args.json}")
     return 0
 

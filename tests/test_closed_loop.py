@@ -174,8 +174,7 @@ def test_decoder_policy_decides_from_observations_only(tiny):
 
     policy = pr.make_policy("decoder/paper_smoothed", rcfg, model, det, None)
     pr.run_one(rcfg, key, policy, model, det, None, world, frame_sink=sink)
-    world.close()
-    pr._W["scene"] = None
+    pr._close_worlds()
     # the policy holds no simulator object
     for name, value in vars(policy).items():
         assert not type(value).__module__.startswith("sim"), name
