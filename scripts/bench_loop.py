@@ -54,11 +54,13 @@ def main(argv=None) -> int:
     all_cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     vector = None
     if not args.no_env:
-        # the vector-env workers are spawned before pinning, so they may use every CPU
+        # the vector-env workers are spawned before pinning, so they may use every CPU; each
+        # renders with one llvmpipe thread (one env per core)
+        os.environ.setdefault("LP_NUM_THREADS", "1")
         from envs import loop_bench as lb
 
         kw = dict(objects=["water_bottle", "die", "basket", "marker"], sessions=("cw",), worlds=4)
-        vector = [lb.measure_vector(kw, w, steps=args.env_steps // 2) for w in (1, 2)]
+        vector = [lb.measure_vector(kw, w, steps=args.env_steps) for w in (1, 2)]
     if args.cpus > 0:
         os.environ.setdefault("LP_NUM_THREADS", str(args.cpus))
         if hasattr(os, "sched_setaffinity"):
