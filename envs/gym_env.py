@@ -155,7 +155,7 @@ class ProstheticGraspEnv(gym.Env):
     | grip_wait_s | 0.0 | the person waits up to this long for the grip before lifting |
     | decoder_cache | "out/env_cache" | intent mode: EMG models trained here on first use (training trials only) |
     | detector | None | intent mode: checkpoint (default assets/models/detector.pt) |
-    | worlds | 8 | compiled object scenes (and renderers) kept per process |
+    | worlds | None | compiled object scenes (and their renderers) kept per process; None: all of the env's objects, so resets never recompile |
     | action_latency_s | 0.012 | when an action acts after the start of its step |
     | torch_threads | 1 | intent mode: torch threads of the process (the detector); None leaves torch alone |
     """
@@ -167,7 +167,7 @@ class ProstheticGraspEnv(gym.Env):
                  sessions: Sequence[str] = ("cw", "ccw"), split: str = "train", episode: str = "trial", seed: int = 0,
                  emg_preset: str = "default", vision_every: int = 2, fusion: str = "paper_smoothed",
                  grip_wait_s: float = 0.0, decoder_cache: Optional[str] = "out/env_cache", detector: Optional[str] = None,
-                 worlds: int = 8, action_latency_s: float = 0.012, torch_threads: Optional[int] = 1,
+                 worlds: Optional[int] = None, action_latency_s: float = 0.012, torch_threads: Optional[int] = 1,
                  success_reward: float = 1.0,
                  preshape_reward: float = 0.01, timing_reward: float = 0.5, command_cost: float = 0.01) -> None:
         from envs.world import WorldCache
@@ -215,7 +215,7 @@ class ProstheticGraspEnv(gym.Env):
         self.action_latency_s = float(action_latency_s)
         self.weights = {"success": float(success_reward), "preshape": float(preshape_reward),
                         "timing": float(timing_reward), "command": float(command_cost)}
-        self.worlds = WorldCache(self.catalog, capacity=int(worlds), size=(480, 270))
+        self.worlds = WorldCache(self.catalog, capacity=int(worlds or len(self.specs)), size=(480, 270))
         self._session_times = {(s.session, s.object_index, s.trial): s.t_start
                                for s in protocol.schedule([(o.name, o.label) for o in self.specs], self.sessions)}
         self._keys = self._trial_keys()

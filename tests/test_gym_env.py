@@ -180,6 +180,24 @@ def test_an_agent_that_knows_the_truth_earns_every_reward_term():
     env.close()
 
 
+def test_an_object_episode_is_its_six_trials():
+    env = ProstheticGraspEnv(episode="object", **TINY)
+    obs, info = env.reset(seed=2)
+    name = info["trial"]["object_name"]
+    trials, done, steps = [info["trial"]["trial"]], False, 0
+    compiles = len(env.worlds)
+    while not done:
+        obs, r, done, _, info = env.step(np.array([0, 0]))
+        steps += 1
+        if "next_trial" in info:
+            assert "outcome" in info and info["next_trial"]["object_name"] == name
+            trials.append(info["next_trial"]["trial"])
+            assert obs["time"][0] == 0.0  # the next trial starts at its cue
+    assert trials == [0, 1, 2, 3, 4, 5] and steps == 6 * 125
+    assert len(env.worlds) == compiles  # one scene for the object, reused by every trial
+    env.close()
+
+
 def test_stable_baselines3_check_env_passes_unmodified(cache):
     sb3 = pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.env_checker import check_env as sb3_check
