@@ -20,7 +20,7 @@ LABELS = {"emg_grasp_label": "EMG", "vision": "vision", "fusion": "fusion (paper
           "vision_thresholded": "vision (thresholded selection)", "emg": "EMG (14 classes)"}
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,8 +29,16 @@ def _plt():
     return plt
 
 
+def finish(fig, path: Path) -> Path:
+    """Lay out, write atomically as PNG and close a figure; return its path."""
+    fig.tight_layout()
+    save_figure(fig, path)
+    pyplot().close(fig)
+    return path
+
+
 def accuracy_over_time(report: Dict[str, Any], path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     c = report["accuracy_over_time"]
     fig, ax = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [2.2, 1]})
     t = np.asarray(c.get("t_ms", []))
@@ -54,14 +62,11 @@ def accuracy_over_time(report: Dict[str, Any], path: Path) -> Path:
     ax[1].set_ylabel("probability")
     ax[1].legend(fontsize=8)
     ax[1].grid(alpha=0.3)
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return finish(fig, path)
 
 
 def phase_bars(report: Dict[str, Any], path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     from envs.report import COLUMNS
 
     acc = report["accuracy_per_phase"]
@@ -84,14 +89,11 @@ def phase_bars(report: Dict[str, Any], path: Path) -> Path:
     ax.legend(fontsize=7, ncol=5, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     ax.grid(axis="y", alpha=0.3)
     ax.set_title("accuracy per phase, closed-loop test trials, beside the paper's Table 3 (hatched)")
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return finish(fig, path)
 
 
 def success_by_label(report: Dict[str, Any], path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     bp = {v: s for v, s in report["closed_loop"]["by_policy"].items() if v != "decoder" and s}
     fig, ax = plt.subplots(figsize=(11, 4))
     x = np.arange(len(GRASP_LABELS))
@@ -105,14 +107,11 @@ def success_by_label(report: Dict[str, Any], path: Path) -> Path:
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     ax.set_title("physical grasp success per label: decoder policy vs oracle label vs ground-truth timing")
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return finish(fig, path)
 
 
 def margin_histogram(report: Dict[str, Any], results_margins: Dict[str, Any], path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.6))
     for v, vals in results_margins["margin"].items():
         if len(vals):
@@ -128,14 +127,11 @@ def margin_histogram(report: Dict[str, Any], results_margins: Dict[str, Any], pa
     ax[1].axvspan(-50, 100, color="g", alpha=0.08, label=">= 90% success (tolerance study)")
     ax[1].set_xlabel("close acts at (ms from grasp onset)")
     ax[1].legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return finish(fig, path)
 
 
 def calibration_diagram(report: Dict[str, Any], path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     cal = report["calibration"]
     fig, ax = plt.subplots(figsize=(5, 5))
     ax.plot([0, 1], [0, 1], "k--", lw=0.8)
@@ -152,20 +148,17 @@ def calibration_diagram(report: Dict[str, Any], path: Path) -> Path:
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     ax.set_title("calibration, 15 bins")
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return finish(fig, path)
 
 
 def report_figures(report: Dict[str, Any], out: Path, margins: Dict[str, Any] = None) -> Dict[str, str]:
+    """Every report figure into ``out``; ``margins`` ({"margin"|"close": {policy: [ms, ...]}})
+    adds the margin and close-timing histograms."""
     out = Path(out)
     figs = {"accuracy_over_time": accuracy_over_time(report, out / "accuracy_over_time.png"),
             "accuracy_per_phase": phase_bars(report, out / "accuracy_per_phase.png"),
             "success_by_label": success_by_label(report, out / "success_by_label.png"),
             "calibration": calibration_diagram(report, out / "calibration.png")}
-    if margins is None:
-        margins = report.get("_margins")
     if margins:
         figs["margins"] = margin_histogram(report, margins, out / "margins.png")
     return {k: Path(v).name for k, v in figs.items()}

@@ -40,21 +40,6 @@ def decoder_run_config(cache, subjects: int, objects: Sequence[str], sessions: S
                      workers=1, detector=detector, progress=False).resolved()
 
 
-class _FrameSource:
-    """A renderer-like view of a world at a fixed size (several sizes share one GL context)."""
-
-    def __init__(self, world, size: Tuple[int, int]) -> None:
-        self.world, self.size = world, size
-
-    def render(self, rgb: bool = True):
-        class _F:
-            pass
-
-        f = _F()
-        f.rgb = self.world.render(self.size)
-        return f
-
-
 class ProstheticGraspEnv(gym.Env):
     """Closed-loop grasping with a simulated transradial prosthesis driven by decoded intent.
 
@@ -289,7 +274,6 @@ class ProstheticGraspEnv(gym.Env):
         """The subject's IntentDecoder (models trained on training trials on first use, cached)."""
         if self._decoders is None:
             from envs import protocol_run as pr
-            from intent.emg.classifier import load_model
             from intent.vision.detector import Detector
 
             if self.torch_threads:
@@ -303,7 +287,7 @@ class ProstheticGraspEnv(gym.Env):
             params = {}
             if self.fusion in ("reliability", "bayes_filter"):
                 params = pr.calibrate(cfg, info, paths, {})
-            self._decoders = {"paths": paths, "params": params, "models": {}, "cfg": cfg,
+            self._decoders = {"paths": paths, "params": params, "models": {},
                               "detector": Detector.load(cfg.detector)}
         d = self._decoders
         if subject not in d["models"]:
@@ -364,8 +348,9 @@ class ProstheticGraspEnv(gym.Env):
         setup = setup_trial(scene.preshapes, spec, session, trial, Subject.from_seed(self.protocol_seed, s),
                             self.protocol_seed)
         self._stepper = TrialStepper(scene, setup, grip_wait_s=self.grip_wait_s).start()
-        source = _FrameSource(self._world, (480, 270)) if self.obs_mode == "intent" else None
-        self._sensors = TrialSensors(self._stepper, self._emg_of(s), self._world.gaze, source, self.vision_every,
+        world = self._world
+        frame = (lambda: world.render((480, 270))) if self.obs_mode == "intent" else None  # the detector's size
+        self._sensors = TrialSensors(self._stepper, self._emg_of(s), self._world.gaze, frame, self.vision_every,
                                      self._session_times[(session, oi, trial)])
         self._truth = TrialTruth(spec.label, self._stepper.motion)
         self._c = 0
@@ -410,13 +395,11 @@ class ProstheticGraspEnv(gym.Env):
         return {**base, **hand}
 
     def _info(self, trial_start: bool = False) -> Dict[str, Any]:
-        from sim.trial import hand_object_contact
-
         st = self._stepper
         k = min(max(st.k - 1, 0), st.motion.n - 1)
         s, session, oi, trial = self._key
         return {"phase": PHASES[int(st.motion.phase[k])], "true_label": int(self.specs[oi].label),
-                "contact": bool(hand_object_contact(st.scene, st.h.body)),
+                "contact": st.hand_contact_now(),
                 "trial": {"subject": s, "session": session, "object_index": oi, "object_name": self.specs[oi].name,
                           "trial": trial},
                 "trial_start": bool(trial_start), "reward_terms": {k_: 0.0 for k_ in self.weights}}

@@ -37,7 +37,7 @@ def _ms(xs: List[float]) -> Dict[str, float]:
 def measure(cfg, model_path: str, n_trials: int = 4, log=print) -> Dict[str, Any]:
     """Time the loop and its parts on the first ``n_trials`` test trials of ``cfg`` (resolved)."""
     from envs import protocol_run as pr
-    from envs.sensors import TrialSensors
+    from envs.sensors import StepObservation, TrialSensors
     from envs.policy import GroundTruthTimingPolicy, TrialTruth
     from intent.emg.classifier import load_model
     from intent.emg.stream import StreamingDecoder
@@ -90,8 +90,6 @@ def measure(cfg, model_path: str, n_trials: int = 4, log=print) -> Dict[str, Any
             parts["physics"].append(time.perf_counter() - t0)
             if c % cfg.vision_every == 0 and len(snaps) < 40:
                 snaps.append(world.scene.data.qpos.copy())
-            from envs.sensors import StepObservation
-
             obs = StepObservation(c, 0, st.k * 0.002, np.zeros((0, 12)), 1562.5, np.zeros(0), np.zeros((0, 2)),
                                   np.zeros(0), None, None, np.zeros(0), np.zeros(0, bool))
             st.schedule([(int(round(x.t / 0.002)), x.cmd, x.label) for x in gt.act(obs, truth)])

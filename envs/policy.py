@@ -111,35 +111,33 @@ class StepLog:
         return out
 
 
+def emg_decision(decoder: StreamingDecoder, emg: np.ndarray, latency_s: float):
+    """Push one step's EMG into ``decoder``: (decision time, gesture 14, phase 4) of the window
+    that ended in the step, or None before the first window is full.  The decision exists
+    ``latency_s`` after its window's end."""
+    out = decoder.push(emg)
+    if len(out) == 0:
+        return None
+    return int(out.ends[-1]) / decoder.config.fs + latency_s, out.gesture_proba[-1], out.phase_proba[-1]
+
+
 class _PhaseDecodedPolicy:
-    """Shared machinery: the streaming EMG decoder, the controller and the command timing."""
+    """Shared machinery: the controller, the per-step log and the command timing."""
 
     name = "policy"
     needs_frames = False
     needs_truth = False
 
-    def __init__(self, emg_model, controller: ControllerConfig = ControllerConfig(),
-                 latencies: Latencies = Latencies()) -> None:
-        self.emg_model = emg_model
-        self.decoder = StreamingDecoder(emg_model)
+    def __init__(self, controller: ControllerConfig = ControllerConfig(), latencies: Latencies = Latencies()) -> None:
         self.controller = ProstheticController(controller)
         self.latencies = latencies
 
     def _reset_common(self, rules: Sequence[str]) -> None:
-        self.decoder.reset()
         self.controller.reset()
         self.log = StepLog(rules)
 
     def _timed(self, cmds: Sequence[Tuple[str, int]], t_decided: float) -> List[TimedCommand]:
         return [TimedCommand(t_decided + self.latencies.command_s, c, int(lab), t_decided) for c, lab in cmds]
-
-    def _emg_decision(self, obs: StepObservation):
-        """(decision time, gesture 14, phase 4) of the window that ended in this step, or None."""
-        out = self.decoder.push(obs.emg)
-        if len(out) == 0:
-            return None
-        end = int(out.ends[-1])
-        return end / self.decoder.config.fs + self.latencies.emg_s, out.gesture_proba[-1], out.phase_proba[-1]
 
 
 @dataclass
@@ -211,11 +209,10 @@ class IntentDecoder:
     def step(self, obs: StepObservation) -> Optional[Intent]:
         """Feed one step's observation; the decision of the window that ended in it, if any."""
         self._see(obs)
-        out = self.decoder.push(obs.emg)
-        if len(out) == 0:
+        dec = emg_decision(self.decoder, obs.emg, self.latencies.emg_s)
+        if dec is None:
             return None
-        t = int(out.ends[-1]) / self.decoder.config.fs + self.latencies.emg_s
-        gesture, phase = out.gesture_proba[-1], out.phase_proba[-1]
+        t, gesture, phase = dec
         vis = self._vision_at(t)
         chosen = vis.get(self.selection)
         ev = Evidence(gesture, Intent.probs(chosen), Intent.missing(chosen), t)
@@ -236,7 +233,7 @@ class DecoderPolicy(_PhaseDecodedPolicy):
     def __init__(self, emg_model, detector, rules: Dict[str, FusionRule], drive: str,
                  controller: ControllerConfig = ControllerConfig(), latencies: Latencies = Latencies(),
                  selection: str = "paper") -> None:
-        super().__init__(emg_model, controller, latencies)
+        super().__init__(controller, latencies)
         if drive not in rules:
             raise ValueError(f"drive rule {drive!r} is not among the rules {sorted(rules)}")
         self.intent = IntentDecoder(emg_model, detector, rules, latencies, selection)
@@ -281,13 +278,19 @@ class OracleLabelPolicy(_PhaseDecodedPolicy):
     name = "oracle_label"
     needs_truth = True
 
+    def __init__(self, emg_model, controller: ControllerConfig = ControllerConfig(),
+                 latencies: Latencies = Latencies()) -> None:
+        super().__init__(controller, latencies)
+        self.decoder = StreamingDecoder(emg_model)
+
     def reset(self, truth: TrialTruth) -> None:
         self._reset_common([])
+        self.decoder.reset()
         self._onehot = np.zeros(N_LABELS)
         self._onehot[GRASP_LABELS.index(int(truth.label))] = 1.0
 
     def act(self, obs: StepObservation, truth: TrialTruth) -> List[TimedCommand]:
-        dec = self._emg_decision(obs)
+        dec = emg_decision(self.decoder, obs.emg, self.latencies.emg_s)
         if dec is None:
             return []
         t, gesture, phase = dec

@@ -250,7 +250,7 @@ def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_
     _W.clear()
     _W["cfg"] = cfg_dict
     _W["catalog"] = Catalog()
-    _W["detector"] = Detector.load(cfg_dict["detector"]) if cfg_dict.get("detector_needed", True) else None
+    _W["detector"] = Detector.load(cfg_dict["detector"])
     _W["model_paths"] = {int(k): v for k, v in model_paths.items()}
     _W["params"] = {int(k): v for k, v in subject_params.items()}
     _W["models"] = {}
@@ -259,7 +259,6 @@ def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_
 
 def _cfg() -> RunConfig:
     d = dict(_W["cfg"])
-    d.pop("detector_needed", None)
     d["controller"] = ControllerConfig(**d["controller"])
     d["latencies"] = Latencies(**d["latencies"])
     for k in ("objects", "sessions", "fusion", "image_size"):
@@ -373,7 +372,7 @@ def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, wor
     times = _W.get("session_times") or _session_times(cfg)
     _W["session_times"] = times
     sensors = TrialSensors(stepper, _subject_emg(cfg, key.subject), world.gaze,
-                           world.renderer if policy.needs_frames else None, cfg.vision_every,
+                           world.render if policy.needs_frames else None, cfg.vision_every,
                            times[(key.session, key.object_index, key.trial)])
     result = run_closed_loop(stepper, sensors, policy, truth, frame_sink=frame_sink)
     truth.motion = stepper.motion
@@ -565,6 +564,7 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
     from envs.decoders import annotate, fold_models
     from envs.emg_recordings import subject_id
     from envs.progress import call_reporting_warnings
+    from intent.emg.classifier import save_model
     from intent.fileio import write_json
 
     t0 = time.perf_counter()
@@ -599,8 +599,6 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
             fold_paths = []
             for f, m in enumerate(models):
                 fp = cache / "models" / f"{sid}_fold{f}.skops"
-                from intent.emg.classifier import save_model
-
                 save_model(m, fp)
                 fold_paths.append(str(fp))
             fold_info[s] = (path, want)
@@ -661,6 +659,7 @@ def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[in
         for key, packed in results:
             path = out_dir / key.file_name
             save_trial(path, key, run_key, packed)
+            # the report is built from stored results only, so a resumed run's is the same
             done[key] = load_trial(path, run_key)
             bar.update(1)
     bar.close()

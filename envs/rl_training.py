@@ -19,7 +19,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from intent.fileio import json_safe, run_metadata, save_figure, write_json
+from intent.fileio import json_safe, run_metadata, write_json
 
 
 def _env_kwargs(objects: Sequence[str], sessions: Sequence[str], subjects: int, seed: int, cache: str,
@@ -71,12 +71,9 @@ def _smooth(x: np.ndarray, k: int) -> np.ndarray:
 
 
 def plot_curve(rows: List[Dict[str, float]], path: Path) -> Path:
-    import matplotlib
+    from envs.figures import finish, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    fig, ax = pyplot().subplots(1, 2, figsize=(10, 3.5))
     t = np.array([r["timesteps"] for r in rows])
     for a, key, label in ((ax[0], "return", "episode return"), (ax[1], "success", "grasp success")):
         v = np.array([r[key] for r in rows])
@@ -88,10 +85,7 @@ def plot_curve(rows: List[Dict[str, float]], path: Path) -> Path:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     fig.suptitle("PPO on the intent observations (training trials)")
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return finish(fig, path)
 
 
 def evaluate(policy_fn, env, keys: Sequence[Dict[str, Any]], reset_fn=None) -> List[Dict[str, Any]]:

@@ -15,13 +15,12 @@ generators are seeded per trial, so the noise stays that trial's).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Callable, Optional, Tuple
 
 import numpy as np
 
 from sim import protocol
 from sim.gaze import GazeSynth, GazeTrace
-from sim.render import Renderer
 from sim.trial import STEPS_PER_CONTROL, TrialSetup, TrialStepper
 
 
@@ -53,20 +52,22 @@ class TrialSensors:
     """EMG stream, gaze trace and head camera of one trial, read step by step.
 
     ``emg_model`` is a ``sim.emg.SubjectEmg``; ``gaze`` a ``GazeSynth`` of the scene;
-    ``renderer`` a ``sim.render.Renderer`` of the scene (None: no frames); ``vision_every``
-    renders a frame at the end of every that-many control steps; ``session_time`` the trial's
+    ``frame`` returns the head camera's RGB image of the scene as it is now (e.g.
+    ``envs.world.World.render``; None: no frames), called at the end of every ``vision_every``-th
+    control step; ``session_time`` the trial's
     cue on the session clock (fatigue, drift).
     """
 
-    def __init__(self, stepper: TrialStepper, emg_model, gaze: GazeSynth, renderer: Optional[Renderer] = None,
-                 vision_every: int = 2, session_time: float = 0.0) -> None:
+    def __init__(self, stepper: TrialStepper, emg_model, gaze: GazeSynth,
+                 frame: Optional[Callable[[], np.ndarray]] = None, vision_every: int = 2,
+                 session_time: float = 0.0) -> None:
         if vision_every < 1:
             raise ValueError(f"vision_every must be >= 1 control steps, got {vision_every}")
         self.stepper = stepper
         self.setup: TrialSetup = stepper.setup
         self.emg_model = emg_model
         self.gaze_synth = gaze
-        self.renderer = renderer
+        self.frame = frame
         self.vision_every = int(vision_every)
         self.session_time = float(session_time)
         self.fs = float(emg_model.config.fs)
@@ -113,8 +114,8 @@ class TrialSensors:
         g = self.gaze
         sel = (g.t >= t0 - 1e-9) & (g.t < t1 - 1e-9)
         frame = frame_t = None
-        if self.renderer is not None and step % self.vision_every == 0:
-            frame = self.renderer.render(rgb=True).rgb
+        if self.frame is not None and step % self.vision_every == 0:
+            frame = self.frame()
             frame_t = t1
         hand = st.hand
         return StepObservation(step, t0, t1, emg, self.fs, g.t[sel].copy(), g.xy[sel].copy(),

@@ -408,7 +408,6 @@ class TrialStepper:
         self.h = self.scene.objects[self.setup.spec.name]
         self.hand: HandController = self.scene.hand
         n = mo.n + int(math.ceil(self.grip_wait_s / mo.dt)) + STEPS_PER_CONTROL
-        self._cap = n
         self.obj_pos = np.empty((n, 3))
         self.obj_quat = np.empty((n, 4))
         self.obj_com = np.empty((n, 3))
@@ -539,7 +538,8 @@ class TrialStepper:
 
     # --- outcome -------------------------------------------------------------------------------
     def hand_contact_now(self) -> bool:
-        return hand_object_contact(self.scene, self.h.body)
+        """Whether the hand touches the object at the current step."""
+        return bool(hand_object_contact(self.scene, self.h.body))
 
     def finish(self) -> Tuple[TrialOutcome, Optional[TrialRecord]]:
         """Judge the trial (once, after its last step) and return (outcome, record or None).
