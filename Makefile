@@ -59,6 +59,7 @@ bench: setup
 	$(PY) scripts/bench_session_io.py --json out/bench_session_io.json
 	$(PY) scripts/bench_session_bags.py --json out/bench_session_bags.json
 	$(PY) scripts/bench_live.py --json out/bench_live.json
+	$(PY) scripts/bench_live.py --vision --json out/bench_live_vision.json
 
 # trains the grasp-type detector; VISION_PRESET=paper is the one the mAP target is checked on
 # (about 50 min on 2 cores: 9,500 rendered frames, 8,000 training iterations)

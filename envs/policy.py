@@ -121,6 +121,13 @@ def emg_decision(decoder: StreamingDecoder, emg: np.ndarray, latency_s: float):
     return int(out.ends[-1]) / decoder.config.fs + latency_s, out.gesture_proba[-1], out.phase_proba[-1]
 
 
+def frame_evidence(detections, gaze_xy, gaze_confidence, image_size: Tuple[int, int]) -> Dict[str, Any]:
+    """The vision evidence of one frame's detections for each gaze selection (``SELECTIONS``):
+    what the decoders (offline, closed loop and live) take from a head-camera frame."""
+    return {name: evidence_from_detections(detections, gaze_xy, gaze_confidence, image_size, cfg)
+            for name, cfg in SELECTIONS.items()}
+
+
 class _PhaseDecodedPolicy:
     """Shared machinery: the controller, the per-step log and the command timing."""
 
@@ -194,10 +201,9 @@ class IntentDecoder:
             self._gaze = (obs.gaze_xy[-1].copy(), float(obs.gaze_confidence[-1]))
         if obs.frame is None:
             return
-        dets = self.detector.detect(obs.frame)
         h, w = obs.frame.shape[:2]
         gx, gc = self._gaze
-        evs = {name: evidence_from_detections(dets, gx, gc, (w, h), cfg) for name, cfg in SELECTIONS.items()}
+        evs = frame_evidence(self.detector.detect(obs.frame), gx, gc, (w, h))
         self.last_frame_evidence = evs
         self._queue.append((float(obs.frame_t) + self.latencies.vision_s, evs))
 

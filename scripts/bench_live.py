@@ -5,7 +5,14 @@ paper's forests trained on the session's training trials); prints the latency pe
 the arrival of the chunk completing a window to the published decision and the ratio of p99 to
 the 5 ms target, and writes JSON.  Needs the [live] extra.
 
+--vision adds the head camera: the session then carries the frames of the scripted grasp
+(envs.synthetic_sessions, PNG), published on their own stream, and the decoder runs the committed
+detector on them (in a process of its own, or --detector-executor thread) with the paper's gaze
+selection; the decision latency then includes any wait for a detection still running, reported on its own.
+The exit status checks the 5 ms target for the EMG-only run; with --vision the numbers are reported.
+
   scripts/bench_live.py --objects die soda_can --json out/bench_live.json
+  scripts/bench_live.py --vision --json out/bench_live_vision.json
 """
 
 from __future__ import annotations
@@ -32,6 +39,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--speed", type=float, default=1.0, help="playback speed (default real time)")
     p.add_argument("--rule", default="missing_aware")
+    p.add_argument("--vision", action="store_true", help="with head-camera frames and the detector")
+    p.add_argument("--detector", default=None, help="detector checkpoint (default: the committed one)")
+    p.add_argument("--detector-executor", choices=["process", "thread"], default="process",
+                   help="run the detector in a process of its own (default) or a thread of the decoder")
+    p.add_argument("--vision-sync", choices=["latest", "wait"], default="latest",
+                   help="latest (default): a decision never waits for the detector; wait: it waits for a due "
+                        "frame's detection (the decisions then equal an offline pass)")
     p.add_argument("--json", default=None, help="write the results here")
     args = p.parse_args(argv)
 
@@ -40,8 +54,20 @@ def main(argv: Optional[List[str]] = None) -> int:
     from envs.synthetic_sessions import synthesize_session
     from intent.sessions import write_session
 
-    session = synthesize_session(args.seed, 0, "cw", args.objects)
+    session = synthesize_session(args.seed, 0, "cw", args.objects, frames=args.vision)
     model = train_on_session(session, DecoderSettings(), seed=args.seed)
+    detector = None
+    if args.vision:
+        from envs.protocol_run import DEFAULT_DETECTOR
+
+        detector = str(args.detector or DEFAULT_DETECTOR)
+        if args.detector_executor == "thread":
+            import torch
+
+            from intent.vision.detector import Detector
+
+            torch.set_num_threads(1)  # one core for the detector, one for the EMG decoder and the streams
+            detector = Detector.load(detector)
     prefix = f"gfbench_{uuid.uuid4().hex[:8]}"
     with tempfile.TemporaryDirectory() as tmp:
         path = write_session(Path(tmp) / "session.npz", session)
@@ -52,7 +78,10 @@ def main(argv: Optional[List[str]] = None) -> int:
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             stats = run_live_decoder(model, args.rule, emg_name=f"{prefix}_emg", resolve_timeout_s=30.0,
-                                     idle_timeout_s=2.0)
+                                     idle_timeout_s=2.0, detector=detector,
+                                     frames_name=f"{prefix}_frames" if args.vision else None,
+                                     gaze_name=f"{prefix}_gaze" if args.vision else None,
+                                     detector_executor=args.detector_executor, vision_sync=args.vision_sync)
         finally:
             pub.wait(timeout=60)
     s = stats.summary()
@@ -61,10 +90,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f"{s['decisions']} decisions over {s['wall_s']:.1f} s (load average {os.getloadavg()[0]:.1f}); latency ms "
           f"p50 {lat['p50']:.3f}, p90 {lat['p90']:.3f}, p99 {lat['p99']:.3f}, max {lat['max']:.3f}; "
           f"p99 / target {TARGET_P99_MS} ms = {ratio:.2f}")
+    if args.vision:
+        w = s["detection_wait_ms"]
+        print(f"vision: {s['frames']} frames ({s['frames_dropped']} dropped), {s['gaze_samples']} gaze samples; "
+              f"{w['n']} decisions waited for a detection" + (f" (p50 {w['p50']:.1f} ms, max {w['max']:.1f})"
+                                                               if w["n"] else "")
+              + f", {s['decisions_ahead_of_a_detection']} went ahead of one")
     if args.json:
         write_json(args.json, {**s, "target_p99_ms": TARGET_P99_MS, "p99_over_target": ratio,
                                "load_average_1min": os.getloadavg()[0], "n_trees": model.n_nodes(),
                                "meta": run_metadata(args)})
+    if args.vision:  # the 5 ms target is the EMG decoder's; with the detector the numbers are reported
+        return 0 if ratio is not None else 1
     return 0 if ratio is not None and ratio <= 1.0 else 1
 
 

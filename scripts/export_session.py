@@ -57,6 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--session", choices=("cw", "ccw"), default="cw", help="protocol session (default cw)")
     g.add_argument("--objects", nargs="*", default=None, help="catalog object names (default: all 54)")
     g.add_argument("--emg-preset", default="default", help="EMG generator preset (default %(default)s)")
+    g.add_argument("--frames", action="store_true",
+                   help="record the head camera too: the frames of the scripted grasp, PNG, every 64 ms "
+                        "(about 15 ms of rendering per frame; for the live decoder and offline vision)")
+    g.add_argument("--image-size", type=int, nargs=2, default=(480, 270), metavar=("W", "H"),
+                   help="frame size with --frames (default 480 270, the protocol's)")
     p.add_argument("--buffer-samples", type=int, default=50,
                    help="EMG samples per bag message (a DAQ buffer; default 50 = 32 ms at 1562.5 Hz)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -74,7 +79,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             n = len(args.objects) if args.objects else len(Catalog().objects)
             with bar(6 * n, "synthesizing trials", "trial", not args.no_progress) as b:
                 session = synthesize_session(args.seed, args.subject, args.session, args.objects, args.emg_preset,
-                                             progress=lambda: b.update(1))
+                                             progress=lambda: b.update(1), frames=args.frames,
+                                             image_size=tuple(args.image_size))
         else:
             session = read_session(args.source)
         out = write_as(session, args.to, Path(args.out), args.buffer_samples)

@@ -43,8 +43,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             session = session.subset(args.trials)
         from envs.live import publish_session
 
+        frames = f", {args.prefix}_frames ({session.n_frames} frames)" if session.n_frames else ""
         print(f"publishing {args.prefix}_emg ({len(session.channels)} ch, {session.fs:g} Hz), {args.prefix}_gaze, "
-              f"{args.prefix}_markers: {len(session.trials)} trials", file=sys.stderr)
+              f"{args.prefix}_markers{frames}: {len(session.trials)} trials", file=sys.stderr)
         stats = publish_session(session, args.speed, args.chunk_ms / 1000.0, args.prefix, args.max_gap, args.wait)
     except (SessionError, ValueError, IndexError) as exc:
         print(f"stream_session: error: {exc}", file=sys.stderr)
@@ -54,8 +55,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
-    print(f"published {stats.emg_samples} EMG samples, {stats.gaze_samples} gaze samples, {stats.markers} markers "
-          f"in {stats.wall_s:.1f} s")
+    print(f"published {stats.emg_samples} EMG samples, {stats.gaze_samples} gaze samples, {stats.frames} frames, "
+          f"{stats.markers} markers in {stats.wall_s:.1f} s")
     return 0
 
 
