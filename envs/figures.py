@@ -162,3 +162,69 @@ def report_figures(report: Dict[str, Any], out: Path, margins: Dict[str, Any] = 
     if margins:
         figs["margins"] = margin_histogram(report, margins, out / "margins.png")
     return {k: Path(v).name for k, v in figs.items()}
+
+
+# --- robustness sweeps (envs/sweep.py) ---------------------------------------------------------------
+
+SWEEP_SINGLE = ("emg_grasp_label", "vision")
+SWEEP_FUSED = ("fusion", "fusion_smoothed", "missing_aware", "reliability", "bayes_filter")
+
+
+def _curve(ax, x, ys, **kw):
+    y = np.array([np.nan if v is None else 100.0 * v for v in ys], float)
+    ax.plot(x, y, marker="o", **kw)
+
+
+def sweep_headline(sweep: Dict[str, Any], path: Path) -> Path:
+    """Reach accuracy of the single modalities and the fusion rules vs severity (the 60 % line and
+    where each single modality crosses it), grasp success and actuation margin per policy."""
+    plt = pyplot()
+    x = sweep["levels"]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
+    ax = axes[0]
+    for m in SWEEP_SINGLE + SWEEP_FUSED:
+        if m in sweep["accuracy"]:
+            _curve(ax, x, sweep["accuracy"][m]["reach"], color=COLORS[m], label=LABELS[m],
+                   lw=2.4 if m in SWEEP_SINGLE else 1.4, ls="-" if m in SWEEP_SINGLE else "--")
+    ax.axhline(100 * sweep["threshold"], color="0.4", lw=0.8, ls=":")
+    for m, h in sweep["headline"].items():
+        if h["severity_below_threshold"] is not None:
+            ax.axvline(h["severity_below_threshold"], color=COLORS[m], lw=0.8, ls=":")
+    ax.set(xlabel=f"{sweep['factor']} ({sweep['unit']})", ylabel="reach accuracy (%)", ylim=(0, 102),
+           title="reach accuracy: single modalities (solid) and fusion (dashed)")
+    ax.legend(fontsize=7, loc="lower left")
+    for ax, key, ylabel in ((axes[1], "success", "grasp success (%)"), (axes[2], "margin_ms", "median margin (ms)")):
+        for i, (v, ys) in enumerate(sweep[key].items()):
+            if key == "success":
+                _curve(ax, x, ys, label=v, color=f"C{i}")
+            else:
+                ax.plot(x, [np.nan if m is None else m for m in ys], marker="o", label=v, color=f"C{i}")
+        ax.set(xlabel=f"{sweep['factor']} ({sweep['unit']})", ylabel=ylabel)
+        ax.legend(fontsize=7)
+    axes[1].set_ylim(0, 102)
+    axes[1].set_title("closed-loop grasp success")
+    axes[2].set_title("actuation margin (close before the deadline)")
+    return finish(fig, path)
+
+
+def sweep_phases(sweep: Dict[str, Any], path: Path) -> Path:
+    """Accuracy of every modality and fusion rule vs severity, one panel per phase."""
+    plt = pyplot()
+    x = sweep["levels"]
+    phases = ("rest_pre", "reach", "grasp", "return", "rest_post", "total")
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7.5), sharey=True)
+    for ax, p in zip(axes.ravel(), phases):
+        for m in SWEEP_SINGLE + SWEEP_FUSED:
+            if m in sweep["accuracy"]:
+                _curve(ax, x, sweep["accuracy"][m][p], color=COLORS[m], label=LABELS[m],
+                       lw=2.2 if m in SWEEP_SINGLE else 1.2, ls="-" if m in SWEEP_SINGLE else "--")
+        ax.set(title=p, xlabel=f"{sweep['factor']} ({sweep['unit']})", ylim=(0, 102))
+    axes[0, 0].set_ylabel("accuracy (%)")
+    axes[1, 0].set_ylabel("accuracy (%)")
+    axes[0, 0].legend(fontsize=7, loc="lower left")
+    return finish(fig, path)
+
+
+def sweep_figures(sweep: Dict[str, Any], out: Path) -> list:
+    out = Path(out)
+    return [sweep_headline(sweep, out / "sweep.png").name, sweep_phases(sweep, out / "sweep_phases.png").name]

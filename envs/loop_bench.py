@@ -118,7 +118,7 @@ def measure(cfg, model_path: str, n_trials: int = 4, log=print) -> Dict[str, Any
         setup2 = setup_trial(world.scene.preshapes, spec, key.session, key.trial,
                              Subject.from_seed(cfg.seed, key.subject), cfg.seed)
         st = TrialStepper(world.scene, setup2).start()
-        sens = TrialSensors(st, pr._subject_emg(cfg, key.subject), world.gaze, None, cfg.vision_every,
+        sens = TrialSensors(st, pr._subject_emg(cfg, key.subject, cfg.levels(False)), world.gaze, None, cfg.vision_every,
                             pr._session_times(cfg)[(key.session, key.object_index, key.trial)])
         parts["trial_setup"].append((time.perf_counter() - t0) / n)
         dec = StreamingDecoder(model)

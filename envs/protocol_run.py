@@ -55,6 +55,7 @@ from envs.closed_loop import ClosedLoopResult, run_closed_loop
 from envs.controller import ControllerConfig
 from envs.policy import (SELECTIONS, DecoderPolicy, GroundTruthTimingPolicy, Latencies, OracleLabelPolicy,
                          TimedCommand, TrialTruth)
+from envs.artifacts import FACTORS, check_artifacts, emg_config, gaze_config, scene_decorator
 from envs.sources import REPO_ROOT, source_fingerprint
 from envs.world import World, WorldCache
 from intent.fileio import file_sha256 as _sha256
@@ -122,6 +123,8 @@ class RunConfig:
     cache: Optional[str] = None  # None: OUT/cache
     progress: bool = True
     replay: Optional[str] = None  # a folder of recorded session files: their EMG and gaze drive the run
+    artifacts: Dict[str, float] = field(default_factory=dict)  # factor -> severity (envs.artifacts)
+    artifacts_in_training: bool = False  # the training trials too (default: test trials only)
 
     def replay_set(self):
         """The replayed sessions (``envs.replay.ReplaySet``), loaded once per process."""
@@ -174,8 +177,21 @@ class RunConfig:
         if self.selection not in SELECTIONS:
             raise ValueError(f"--selection must be one of {sorted(SELECTIONS)}, got {self.selection!r}")
         detector = str(self.detector or DEFAULT_DETECTOR)
+        artifacts = check_artifacts(self.artifacts)
         return dataclasses.replace(self, subjects=subjects, objects=tuple(objects), sessions=sessions, fusion=fusion,
-                                   detector=detector, cache=str(self.cache or Path(self.out) / "cache"))
+                                   detector=detector, cache=str(self.cache or Path(self.out) / "cache"),
+                                   artifacts=artifacts)
+
+    def levels(self, training: bool) -> Dict[str, float]:
+        """The artifact severities in effect for training trials (``training``) or test trials."""
+        return dict(self.artifacts) if (not training or self.artifacts_in_training) else {}
+
+    def training_config(self) -> "RunConfig":
+        """This run as far as its training stages see it (its decoders and calibration): the
+        test-only artifacts left out, so runs that differ only in them share those caches."""
+        if self.artifacts_in_training:
+            return self
+        return dataclasses.replace(self, artifacts={}, artifacts_in_training=False)
 
     def _resolved_replay(self, cat) -> "RunConfig":
         """``resolved`` for a replay: subjects, objects and sessions come from the recordings."""
@@ -196,6 +212,8 @@ class RunConfig:
             raise ValueError(f"{self.replay}: no session file for subject/session {missing[0]}")
         base = dataclasses.replace(self, replay=None, objects=objects, sessions=sessions,
                                    subjects=len(rs.subjects)).resolved()
+        if any(FACTORS[a].side == "emg" or a.startswith("gaze") or a == "calibration_drift" for a in base.artifacts):
+            raise ValueError("--artifact: a replay's EMG and gaze are recorded; only lighting and occlusion apply")
         return dataclasses.replace(base, replay=str(self.replay), seed=rs.seed if rs.seed is not None else self.seed)
 
     def to_dict(self) -> Dict[str, Any]:
@@ -370,14 +388,16 @@ def _replayed_session(cfg: RunConfig, subject: int, session: str):
     return _W[key]
 
 
-def _subject_emg(cfg: RunConfig, subject: int):
+def _subject_emg(cfg: RunConfig, subject: int, levels: Dict[str, float]):
     from sim.emg import EmgSynthConfig, SubjectEmg
     from sim.protocol import Subject
 
-    key = ("emg", subject)
+    key = ("emg", subject, json.dumps(levels, sort_keys=True))
     if key not in _W:
-        _W[key] = SubjectEmg(EmgSynthConfig.preset(cfg.emg_preset), Subject.from_seed(cfg.seed, subject), cfg.seed,
-                             n_objects=len(cfg.objects))
+        for k in [k for k in _W if isinstance(k, tuple) and k[0] == "emg" and k[1] != subject]:
+            del _W[k]  # one subject at a time
+        _W[key] = SubjectEmg(emg_config(EmgSynthConfig.preset(cfg.emg_preset), levels),
+                             Subject.from_seed(cfg.seed, subject), cfg.seed, n_objects=len(cfg.objects))
     return _W[key]
 
 
@@ -428,15 +448,20 @@ class ProbePolicy:
 
 
 def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, world: World,
-            frame_sink=None) -> ClosedLoopResult:
-    """One trial with one policy (used by workers and for the example videos)."""
+            frame_sink=None, training: bool = False) -> ClosedLoopResult:
+    """One trial with one policy (used by workers and for the example videos); ``training``: a
+    training trial (calibration), which sees the artifacts only with ``artifacts_in_training``."""
     from envs.sensors import TrialSensors
+    from sim.gaze import GazeConfig
     from sim.protocol import Subject
     from sim.trial import TrialStepper, setup_trial
 
     spec = world.scene.objects[key.object_name].spec
     subject = Subject.from_seed(cfg.seed, key.subject)
     policy = variant if not isinstance(variant, str) else make_policy(variant, cfg, model, detector, params)
+    levels = cfg.levels(training)
+    world.decorate = scene_decorator(levels, world.scene, key.object_name)
+    gaze = world.gaze_for(gaze_config(GazeConfig(), levels) if levels else None)
     frame = world.render if policy.needs_frames else None
     if cfg.replay:
         from envs.replay import ReplaySensors, replay_setup
@@ -451,7 +476,7 @@ def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, wor
         stepper = TrialStepper(world.scene, setup, grip_wait_s=cfg.grip_wait_s).start()
         times = _W.get("session_times") or _session_times(cfg)
         _W["session_times"] = times
-        sensors = TrialSensors(stepper, _subject_emg(cfg, key.subject), world.gaze, frame, cfg.vision_every,
+        sensors = TrialSensors(stepper, _subject_emg(cfg, key.subject, levels), gaze, frame, cfg.vision_every,
                                times[(key.session, key.object_index, key.trial)])
     truth = TrialTruth(spec.label, stepper.motion)
     result = run_closed_loop(stepper, sensors, policy, truth, frame_sink=frame_sink)
@@ -492,7 +517,7 @@ def _calibration_job(job) -> Tuple[int, List[Dict[str, np.ndarray]]]:
             models[path] = load_model(path)
         world = _world(key.object_name, cfg.image_size)
         probe = ProbePolicy(make_policy("decoder/paper", cfg, models[path], _W["detector"], None))
-        r = run_one(cfg, key, probe, None, None, None, world)
+        r = run_one(cfg, key, probe, None, None, None, world, training=True)
         log = r.log
         keep = log["decided"].astype(bool)
         spec = world.scene.objects[key.object_name].spec
@@ -606,7 +631,7 @@ def prepare_decoders(cfg: RunConfig, timing: Dict[str, float]) -> Tuple[Dict[int
     cache = Path(cfg.cache)
     specs = Catalog().select(list(cfg.objects))
     subjects = [protocol.Subject.from_seed(cfg.seed, s) for s in cfg.subject_indices()]
-    emg_cfg = EmgSynthConfig.preset(cfg.emg_preset)
+    emg_cfg = emg_config(EmgSynthConfig.preset(cfg.emg_preset), cfg.levels(training=True))
     n_train = len(subjects) * len(specs) * len(cfg.sessions) * protocol.TRAIN_TRIALS
     t0 = time.perf_counter()
     if cfg.replay:
@@ -658,7 +683,8 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
     cache = Path(cfg.cache)
     settings = info["settings"]
     out: Dict[int, Dict[str, Any]] = {}
-    key_base = {"dataset": info["manifest_key"], "settings": settings.to_dict(), "result_key": cfg.result_key()}
+    key_base = {"dataset": info["manifest_key"], "settings": settings.to_dict(),
+                "result_key": cfg.training_config().result_key()}
     todo = []
     for s in cfg.subject_indices():
         path = cache / "calibration" / f"s{s}.json"

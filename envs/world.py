@@ -26,6 +26,20 @@ class World:
         self.gaze = GazeSynth(self.scene)
         self.size = (int(size[0]), int(size[1]))
         self._renderer = None
+        self._gazes = {}
+        #: what the camera sees changed (``sim.render.Renderer.render``'s ``decorate``), or None
+        self.decorate = None
+
+    def gaze_for(self, config):
+        """The scene's gaze generator with ``config`` (a ``sim.gaze.GazeConfig``; None: the default)."""
+        if config is None:
+            return self.gaze
+        from sim.gaze import GazeSynth
+
+        key = repr(config)
+        if key not in self._gazes:
+            self._gazes[key] = GazeSynth(self.scene, config)
+        return self._gazes[key]
 
     @property
     def renderer(self):
@@ -46,7 +60,7 @@ class World:
         w, h = size or self.size
         if (r.width, r.height) != (w, h):
             r.resize(w, h)
-        return r.render(rgb=True).rgb
+        return r.render(rgb=True, decorate=self.decorate).rgb
 
     def close(self) -> None:
         if self._renderer is not None:

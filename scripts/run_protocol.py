@@ -70,6 +70,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="drive the run with recorded sessions (a folder of session files from export_session.py / "
                         "import_session.py): subjects, objects and sessions come from them, decoders train on their "
                         "training trials, the arm follows their phase events")
+    p.add_argument("--artifact", action="append", default=[], metavar="NAME=LEVEL",
+                   help="a controlled artifact in the test trials, repeatable (envs/artifacts.py): "
+                        "electrode_shift (cm), fatigue, motion_artifacts, emg_noise (uV), dead_channel (0..1), "
+                        "lighting (0..1), occlusion (0..1 of the target's width), gaze_noise (deg), "
+                        "gaze_dropout (per min), calibration_drift; 0 = off")
+    p.add_argument("--artifacts-in-training", action="store_true",
+                   help="the artifacts in the training trials too (default: decoders train on clean trials)")
     p.add_argument("--detector", default=None, help="detector checkpoint (default assets/models/detector.pt)")
     p.add_argument("--examples", type=int, default=2, help="example-trial videos to write (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -78,16 +85,23 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from envs.artifacts import parse_artifact
     from envs.protocol_run import RunConfig, run_protocol
     from envs.report import COLUMNS
 
+    try:
+        artifacts = dict(parse_artifact(a) for a in args.artifact)
+    except ValueError as e:
+        print(f"run_protocol: error: {e}", file=sys.stderr)
+        return 2
     cfg = RunConfig(preset=args.preset, out=args.out, subjects=args.subjects,
                     objects=tuple(args.objects) if args.objects else None,
                     sessions=tuple(args.sessions) if args.sessions else None,
                     fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed, workers=args.workers,
                     emg_preset=args.emg_preset, vision_every=args.vision_every, selection=args.selection,
                     grip_wait_s=args.grip_wait, adapt_timing=args.adapt_timing, detector=args.detector, examples=args.examples,
-                    progress=not args.no_progress, replay=args.replay)
+                    progress=not args.no_progress, replay=args.replay, artifacts=artifacts,
+                    artifacts_in_training=args.artifacts_in_training)
     try:
         report = run_protocol(cfg)
     except (ValueError, FileNotFoundError) as e:

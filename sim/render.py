@@ -26,7 +26,7 @@ import importlib
 import os
 import sys
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple, Union
+from typing import Callable, Dict, Optional, Sequence, Tuple, Union
 
 import mujoco
 import numpy as np
@@ -343,13 +343,18 @@ class Renderer:
         return project(points_world, self.model, self.data, self.camera_id, self.width, self.height)
 
     # --- rendering
-    def render(self, rgb: bool = True, depth: bool = False, segmentation: bool = False) -> Frame:
-        """Render the current state once (RGB and depth share a pass; segmentation is another)."""
+    def render(self, rgb: bool = True, depth: bool = False, segmentation: bool = False,
+               decorate: Optional[Callable[[mujoco.MjvScene, mujoco.MjModel, mujoco.MjData], None]] = None) -> Frame:
+        """Render the current state once (RGB and depth share a pass; segmentation is another).
+        ``decorate(scene, model, data)`` may change the abstract scene before it is drawn (add
+        geoms, change the lights): what the camera sees, never the model or the physics."""
         if self._con is None:
             raise RuntimeError("renderer is closed")
         self._gl.make_current()
         mujoco.mjv_updateScene(self.model, self.data, self._opt, None, self._cam,
                                mujoco.mjtCatBit.mjCAT_ALL, self._scn)
+        if decorate is not None:
+            decorate(self._scn, self.model, self.data)
         h, w = self.height, self.width
         frame = Frame()
         if rgb or depth:

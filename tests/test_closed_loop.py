@@ -241,3 +241,39 @@ def test_replaying_exported_sessions_gives_the_synthetic_run(tiny, tmp_path):
         pr.RunConfig(out=str(tmp_path / "x"), replay=str(bad), **CFG).resolved()
     with pytest.raises(ValueError, match="cannot wait"):
         pr.RunConfig(out=str(tmp_path / "x"), replay=str(sessions), grip_wait_s=0.2, **CFG).resolved()
+
+
+def test_sweep_level_zero_is_the_clean_run_and_vision_factors_leave_the_emg_alone(tiny, tmp_path):
+    """A sweep over occlusion on the tiny run: severity 0 *is* the clean run (it finds the clean
+    run's stored trials under its own configuration and runs none), the decoders are the clean
+    run's, and at severity 1 the detector's evidence changes while the EMG decoding and the
+    physics of the scripted grasp do not."""
+    from envs.sweep import level_dir, run_sweep
+
+    cfg, out, report = tiny
+    sweep_out = tmp_path / "sweep"
+    shutil.copytree(out / "trials", level_dir(sweep_out, 0, 0.0) / "trials")
+    shutil.copytree(Path(cfg.resolved().cache), sweep_out / "cache")
+    result = run_sweep("occlusion", [0.0, 1.0], dataclasses.replace(cfg, examples=0), sweep_out)
+    r0 = json.loads((level_dir(sweep_out, 0, 0.0) / "report.json").read_text())
+    r1 = json.loads((level_dir(sweep_out, 1, 1.0) / "report.json").read_text())
+    assert r0["timing"]["stages_s"]["test_trials_run"] == 0  # every clean result reused: same key
+    assert r1["timing"]["stages_s"]["test_trials_run"] == 4
+    a, b = _comparable(report), _comparable(r0)
+    for r in (a, b):
+        r.pop("examples"), r["config"].pop("examples")
+    assert a == b
+    assert result["accuracy"]["vision"]["reach"][0] == report["accuracy_per_phase"]["vision"]["reach"]
+    assert result["levels"] == [0.0, 1.0] and set(result["headline"]) == {"emg_grasp_label", "vision"}
+    assert (sweep_out / "sweep.png").is_file() and (sweep_out / "sweep_phases.png").is_file()
+    vision_changed = False
+    for f in sorted((level_dir(sweep_out, 0, 0.0) / "trials").rglob("*.npz")):
+        x = pr.load_trial(f)
+        y = pr.load_trial(level_dir(sweep_out, 1, 1.0) / "trials" / f.relative_to(level_dir(sweep_out, 0, 0.0) / "trials"))
+        dx, dy = x["policies"]["decoder/paper_smoothed"]["log"], y["policies"]["decoder/paper_smoothed"]["log"]
+        n = min(len(dx["emg"]), len(dy["emg"]))
+        np.testing.assert_array_equal(dx["emg"][:n], dy["emg"][:n])  # the EMG never sees the occluder
+        vision_changed |= not np.array_equal(dx["vision"][:n], dy["vision"][:n])
+        gx, gy = x["policies"]["ground_truth_timing"]["outcome"], y["policies"]["ground_truth_timing"]["outcome"]
+        assert gx == gy  # nor does the physics
+    assert vision_changed
