@@ -89,6 +89,17 @@ def check_artifacts(levels: Mapping[str, Any], what: str = "--artifact") -> Dict
     return dict(sorted(out.items()))
 
 
+#: the factors that change only what the camera draws (a replay's recorded EMG and gaze take no other)
+RENDER_ONLY = ("lighting", "occlusion")
+
+
+def check_replayable(levels: Mapping[str, float], what: str = "--artifact") -> None:
+    signal = [a for a in levels if a not in RENDER_ONLY]
+    if signal:
+        raise ValueError(f"{what}: a replay's EMG and gaze are recorded; {', '.join(signal)} cannot apply to it "
+                         f"(only {' and '.join(RENDER_ONLY)})")
+
+
 def parse_artifact(text: str) -> Tuple[str, float]:
     """``NAME=LEVEL`` (the CLI form) -> (name, level), validated."""
     name, sep, level = str(text).partition("=")

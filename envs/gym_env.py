@@ -145,6 +145,7 @@ class ProstheticGraspEnv(gym.Env):
     | action_latency_s | 0.012 | when an action acts after the start of its step |
     | torch_threads | 1 | intent mode: torch threads of the process (the detector); None leaves torch alone |
     | replay | None | a folder of recorded session files (``envs.replay``): their trials, EMG and gaze instead of the generators; subjects, objects and sessions come from them, the arm follows their phase events, decoders train on their training trials |
+    | artifacts | None | ``{factor: severity}`` (``envs.artifacts``: electrode shift, fatigue, ..., lighting, occlusion, gaze noise) in every episode's signals and images; intent mode's decoders still train on clean trials. A replay takes only lighting and occlusion |
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1.0 / 0.032}
@@ -155,7 +156,8 @@ class ProstheticGraspEnv(gym.Env):
                  emg_preset: str = "default", vision_every: int = 2, fusion: str = "paper_smoothed",
                  grip_wait_s: float = 0.0, decoder_cache: Optional[str] = "out/env_cache", detector: Optional[str] = None,
                  worlds: Optional[int] = None, action_latency_s: float = 0.012, torch_threads: Optional[int] = 1,
-                 replay: Optional[str] = None, success_reward: float = 1.0,
+                 replay: Optional[str] = None, artifacts: Optional[Dict[str, float]] = None,
+                 success_reward: float = 1.0,
                  preshape_reward: float = 0.01, timing_reward: float = 0.5, command_cost: float = 0.01) -> None:
         from envs.world import WorldCache
         from intent.fusion import RULES
@@ -208,6 +210,11 @@ class ProstheticGraspEnv(gym.Env):
         self.split, self.episode, self.protocol_seed = split, episode, int(seed)
         self.emg_preset, self.vision_every, self.fusion = emg_preset, int(vision_every), fusion
         self.grip_wait_s = float(grip_wait_s)
+        from envs.artifacts import check_artifacts, check_replayable
+
+        self.artifacts = check_artifacts(artifacts or {}, "artifacts")
+        if replay is not None:
+            check_replayable(self.artifacts, "artifacts")
         self.decoder_cache, self.detector_path = decoder_cache, detector
         self.torch_threads = torch_threads
         self.action_latency_s = float(action_latency_s)
@@ -284,7 +291,9 @@ class ProstheticGraspEnv(gym.Env):
         from sim.protocol import Subject
 
         if subject not in self._subject_emg:
-            self._subject_emg[subject] = SubjectEmg(EmgSynthConfig.preset(self.emg_preset),
+            from envs.artifacts import emg_config
+
+            self._subject_emg[subject] = SubjectEmg(emg_config(EmgSynthConfig.preset(self.emg_preset), self.artifacts),
                                                     Subject.from_seed(self.protocol_seed, subject), self.protocol_seed,
                                                     n_objects=len(self.specs))
         return self._subject_emg[subject]
@@ -370,6 +379,11 @@ class ProstheticGraspEnv(gym.Env):
         scene = self._world.scene
         person = Subject.from_seed(self.protocol_seed, s)
         world = self._world
+        from envs.artifacts import gaze_config, scene_decorator
+        from sim.gaze import GazeConfig
+
+        world.decorate = scene_decorator(self.artifacts, scene, spec.name)
+        gaze = world.gaze_for(gaze_config(GazeConfig(), self.artifacts) if self.artifacts else None)
         frame = (lambda: world.render((480, 270))) if self.obs_mode == "intent" else None  # the detector's size
         if self._replay is not None:
             from envs.replay import ReplaySensors, replay_setup
@@ -381,7 +395,7 @@ class ProstheticGraspEnv(gym.Env):
         else:
             setup = setup_trial(scene.preshapes, spec, session, trial, person, self.protocol_seed)
             self._stepper = TrialStepper(scene, setup, grip_wait_s=self.grip_wait_s).start()
-            self._sensors = TrialSensors(self._stepper, self._emg_of(s), self._world.gaze, frame, self.vision_every,
+            self._sensors = TrialSensors(self._stepper, self._emg_of(s), gaze, frame, self.vision_every,
                                          self._session_times[(session, oi, trial)])
         self._truth = TrialTruth(spec.label, self._stepper.motion)
         self._c = 0

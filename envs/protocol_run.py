@@ -55,7 +55,7 @@ from envs.closed_loop import ClosedLoopResult, run_closed_loop
 from envs.controller import ControllerConfig
 from envs.policy import (SELECTIONS, DecoderPolicy, GroundTruthTimingPolicy, Latencies, OracleLabelPolicy,
                          TimedCommand, TrialTruth)
-from envs.artifacts import FACTORS, check_artifacts, emg_config, gaze_config, scene_decorator
+from envs.artifacts import check_artifacts, check_replayable, emg_config, gaze_config, scene_decorator
 from envs.sources import REPO_ROOT, source_fingerprint
 from envs.world import World, WorldCache
 from intent.fileio import file_sha256 as _sha256
@@ -212,8 +212,7 @@ class RunConfig:
             raise ValueError(f"{self.replay}: no session file for subject/session {missing[0]}")
         base = dataclasses.replace(self, replay=None, objects=objects, sessions=sessions,
                                    subjects=len(rs.subjects)).resolved()
-        if any(FACTORS[a].side == "emg" or a.startswith("gaze") or a == "calibration_drift" for a in base.artifacts):
-            raise ValueError("--artifact: a replay's EMG and gaze are recorded; only lighting and occlusion apply")
+        check_replayable(base.artifacts)
         return dataclasses.replace(base, replay=str(self.replay), seed=rs.seed if rs.seed is not None else self.seed)
 
     def to_dict(self) -> Dict[str, Any]:

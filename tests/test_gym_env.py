@@ -274,3 +274,26 @@ def test_train_rl_runs_a_few_hundred_ppo_steps(tmp_path):
     curve = json.loads((out / "learning_curve.json").read_text())
     assert curve["episodes"] and all(e["length"] >= 125 for e in curve["episodes"])
     assert (out / "learning_curve.png").stat().st_size > 0 and (out / "ppo_policy.zip").is_file()
+
+
+def test_artifacts_change_the_signals_they_name_and_nothing_else():
+    """Occlusion changes the image only; fatigue and gaze noise change the EMG and gaze only."""
+    kw = dict(image_size=(96, 54), **TINY)
+    clean, occl = ProstheticGraspEnv(**kw), ProstheticGraspEnv(artifacts={"occlusion": 1.0}, **kw)
+    noisy = ProstheticGraspEnv(artifacts={"fatigue": 1.0, "gaze_noise": 1.0, "occlusion": 0}, **kw)
+    assert noisy.artifacts == {"fatigue": 1.0, "gaze_noise": 1.0}
+    obs = {}
+    for name, env in (("clean", clean), ("occl", occl), ("noisy", noisy)):
+        env.reset(seed=3)
+        for _ in range(40):
+            o, *_ = env.step(np.array([0, 0]))
+        obs[name] = o
+        env.close()
+    c, o, n = obs["clean"], obs["occl"], obs["noisy"]
+    assert not np.array_equal(c["image"], o["image"])
+    for k in ("emg", "gaze_xy", "hand_positions"):
+        np.testing.assert_array_equal(c[k], o[k])
+    assert not np.array_equal(c["emg"], n["emg"]) and not np.array_equal(c["gaze_xy"], n["gaze_xy"])
+    np.testing.assert_array_equal(c["image"], n["image"])
+    with pytest.raises(ValueError, match="unknown factor"):
+        ProstheticGraspEnv(artifacts={"rain": 1.0}, **TINY)
