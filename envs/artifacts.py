@@ -225,4 +225,9 @@ def _add_occluder(scn, model, data, handles, camera_id: int, severity: float) ->
     geom = scn.geoms[scn.ngeom]
     mujoco.mjv_initGeom(geom, int(mujoco.mjtGeom.mjGEOM_BOX), np.array([r_o, OCCLUDER_DEPTH, h_o]), pos,
                         rot.reshape(-1), np.asarray(OCCLUDER_RGBA, np.float32))
+    # a decoration of its own: drawn in the segmentation pass too (as no entity), never a model geom
+    geom.category = int(mujoco.mjtCatBit.mjCAT_DECOR)
+    geom.objtype = int(mujoco.mjtObj.mjOBJ_UNKNOWN)
+    geom.objid = -1
+    geom.segid = scn.ngeom
     scn.ngeom += 1
