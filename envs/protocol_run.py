@@ -540,37 +540,49 @@ class TrialFileError(ValueError):
 
 def load_trial(path: Path, run_key: Optional[str] = None) -> Dict[str, Any]:
     """A stored trial result; raises :class:`TrialFileError` naming the file and the problem."""
-    import zipfile
+    from intent.npzfile import read_npz
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise TrialFileError(f"{path}: not a readable trial result ({type(e).__name__}: {e})") from None
-    if "header" not in data or "sha256" not in data:
-        raise TrialFileError(f"{path}: field 'header': missing (not a graspfusion closed-loop trial file)")
+    data = read_npz(path, TrialFileError)
+
+    def fail(field: str, msg: str) -> TrialFileError:
+        return TrialFileError(f"{path}: field '{field}': {msg}")
+
+    for name in ("header", "sha256"):
+        if name not in data:
+            raise fail(name, "missing (not a graspfusion closed-loop trial file)")
+        if data[name].shape != () or data[name].dtype.kind != "U":
+            raise fail(name, f"must be a string, got {data[name].dtype} {data[name].shape}")
     text = str(data.pop("header"))
     stored = str(data.pop("sha256"))
     try:
         header = json.loads(text)
     except ValueError:
-        raise TrialFileError(f"{path}: field 'header': not JSON") from None
+        raise fail("header", "not JSON") from None
+    if not isinstance(header, dict):
+        raise fail("header", f"must be a JSON object, got {type(header).__name__}")
     if header.get("format") != TRIAL_FORMAT:
-        raise TrialFileError(f"{path}: field 'format': {header.get('format')!r}, expected {TRIAL_FORMAT!r}")
+        raise fail("format", f"{header.get('format')!r}, expected {TRIAL_FORMAT!r}")
     if header.get("version") != TRIAL_FORMAT_VERSION:
-        raise TrialFileError(f"{path}: field 'version': {header.get('version')!r}, this code reads {TRIAL_FORMAT_VERSION}")
+        raise fail("version", f"{header.get('version')!r}, this code reads {TRIAL_FORMAT_VERSION}")
     digest = hashlib.sha256(text.encode())
     for k in sorted(data):
         digest.update(k.encode())
         digest.update(np.ascontiguousarray(data[k]).tobytes())
     if digest.hexdigest() != stored:
-        raise TrialFileError(f"{path}: field 'sha256': checksum mismatch (the file is damaged)")
+        raise fail("sha256", "checksum mismatch (the file is damaged)")
     if run_key is not None and header.get("run_key") != run_key:
-        raise TrialFileError(f"{path}: field 'run_key': made by another configuration or code version")
+        raise fail("run_key", "made by another configuration or code version")
+    if not isinstance(header.get("trial"), dict):
+        raise fail("header", "entry 'trial' missing or not an object")
+    if not isinstance(header.get("policies"), dict) or not all(isinstance(m, dict) for m in header["policies"].values()):
+        raise fail("header", "entry 'policies' missing or not an object of objects")
     policies = {}
     for v, meta in header["policies"].items():
         pre = f"{v}/log/"
         log = {k[len(pre):]: a for k, a in data.items() if k.startswith(pre)}
+        for name in ("truth_phase", "truth_column", "step_latency_ms"):
+            if f"{v}/{name}" not in data:
+                raise fail(f"{v}/{name}", "missing")
         policies[v] = {**meta, "log": log, "truth_phase": data[f"{v}/truth_phase"],
                        "truth_column": data[f"{v}/truth_column"], "step_latency_ms": data[f"{v}/step_latency_ms"]}
     return {"trial": header["trial"], "policies": policies}

@@ -41,9 +41,7 @@ into the per-trial recordings of ``intent.emg.dataset``, so every EMG tool runs 
 
 from __future__ import annotations
 
-import hashlib
 import json
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
@@ -51,6 +49,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from intent.fileio import atomic_path
+from intent.npzfile import checksum, read_npz
 from intent.taxonomy import N_CLASSES, PHASE_IDS
 
 FORMAT = "graspfusion-session"
@@ -297,18 +296,6 @@ def _times(src: str, name: str, values, n: Optional[int], strict: bool) -> np.nd
     return t
 
 
-def checksum(arrays: Dict[str, np.ndarray]) -> str:
-    """SHA-256 over every field but ``checksum``: name, dtype, shape and bytes, in name order."""
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        if name == "checksum":
-            continue
-        a = np.ascontiguousarray(arrays[name])
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
 def write_session(path: PathLike, session: Session) -> Path:
     """Validate and write ``session`` to ``path`` (``.npz``), atomically, with its checksum."""
     session.validate()
@@ -326,28 +313,27 @@ def read_session(path: PathLike) -> Session:
     """Load, verify (format, version, checksum) and validate a session file."""
     path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise _fail(src, None, "no such file")
-    if not zipfile.is_zipfile(path):
-        raise _fail(src, None, "not an .npz (zip) archive: truncated or corrupt file?")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise _fail(src, None, f"not a readable session file (truncated, corrupt or pickled?): {exc}") from None
+    arrays = read_npz(path, SessionError)
     for name in ("format", "format_version", "meta_json", "emg", "emg_t", "checksum"):
         if name not in arrays:
             raise _fail(src, name, "missing")
+    for name in ("format", "meta_json", "checksum"):
+        if arrays[name].shape != () or arrays[name].dtype.kind != "U":
+            raise _fail(src, name, f"must be a string, got {arrays[name].dtype} {arrays[name].shape}")
     if str(arrays["format"]) != FORMAT:
         raise _fail(src, "format", f"{str(arrays['format'])!r} is not {FORMAT!r}")
-    version = int(arrays["format_version"])
-    if version > FORMAT_VERSION:
-        raise _fail(src, "format_version", f"{version}; this code reads up to {FORMAT_VERSION}")
+    v = arrays["format_version"]
+    if v.shape != () or v.dtype.kind not in "iu":
+        raise _fail(src, "format_version", f"must be an integer scalar, got {v.dtype} {v.shape}")
+    if not 1 <= int(v) <= FORMAT_VERSION:
+        raise _fail(src, "format_version", f"{int(v)}; this code reads 1..{FORMAT_VERSION}")
     if str(arrays["checksum"]) != checksum(arrays):
         raise _fail(src, "checksum", "does not match the contents: the file was changed or damaged")
     try:
         meta = json.loads(str(arrays["meta_json"]))
         fs, channels = meta["fs"], meta["channels"]
+        if not isinstance(meta, dict) or not isinstance(channels, list):
+            raise TypeError("not an object with a channel list")
     except (ValueError, KeyError, TypeError) as exc:
         raise _fail(src, "meta_json", f"not the session's JSON metadata ({exc})") from None
     try:
@@ -364,7 +350,9 @@ def read_session(path: PathLike) -> Session:
             frame_data=arrays.get("frame_data"), frame_offsets=arrays.get("frame_offsets"),
             info=meta.get("info", {}), emg_unit=str(meta.get("emg_unit", "a.u.")), source=src,
         )
-    except TypeError as exc:  # a trial or MVC entry with unknown / missing keys
+    except SessionError:
+        raise
+    except (TypeError, ValueError, OverflowError) as exc:  # a trial or MVC entry with unknown keys or odd values
         raise _fail(src, "meta_json", f"malformed trial or MVC entry: {exc}") from None
 
 

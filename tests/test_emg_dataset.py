@@ -70,7 +70,7 @@ def test_validation_errors_name_file_and_field(tmp_path):
         (write("chan.npz", channels=np.array(["a", "b"])), r"chan\.npz: field 'channels': 2 names for 3"),
         (write("empty_emg.npz", emg=np.zeros((0, 3)), label=np.zeros(0)), r"empty_emg\.npz: field 'emg': recording has no samples"),
         (write("phase.npz", phase=np.full(300, 4)), r"phase\.npz: field 'phase': value 4"),
-        (write("objects.npz", subject=np.array([{"a": 1}], dtype=object)), r"objects\.npz: field 'subject': cannot be read without unpickling"),
+        (write("objects.npz", subject=np.array([{"a": 1}], dtype=object)), r"objects\.npz: field 'subject': holds Python objects .* never done"),
     ]
     for path, message in cases:
         with pytest.raises(RecordingError, match=message):
@@ -80,7 +80,7 @@ def test_validation_errors_name_file_and_field(tmp_path):
         read_recording(tmp_path / "empty.npz")
     full = write_recording(tmp_path / "full.npz", good).read_bytes()
     (tmp_path / "truncated.npz").write_bytes(full[: len(full) // 2])
-    with pytest.raises(RecordingError, match=r"truncated\.npz: not an \.npz \(zip\) archive: truncated or corrupt"):
+    with pytest.raises(RecordingError, match=r"truncated\.npz: not an \.npz \(zip\) archive: truncated, damaged"):
         read_recording(tmp_path / "truncated.npz")
     with pytest.raises(RecordingError, match="several grasp labels"):
         lab = good.label.copy()

@@ -8,6 +8,8 @@ import sys
 import numpy as np
 import pytest
 
+from intent.npzfile import checksum
+
 from intent.vision.dataset import FrameSet, FrameSetError
 from sim import protocol
 from sim.catalog import Catalog
@@ -120,7 +122,7 @@ def test_frame_set_round_trip_and_errors(tmp_path):
     np.testing.assert_array_equal(sub.images[0], fs.images[3])
     np.testing.assert_array_equal(sub.boxes[sub.box_slice(1)], fs.boxes[fs.box_slice(1)])
     (tmp_path / "bad.npz").write_bytes(b"garbage")
-    with pytest.raises(FrameSetError, match=r"bad\.npz: not a readable frame set"):
+    with pytest.raises(FrameSetError, match=r"bad\.npz: not an \.npz \(zip\) archive"):
         FrameSet.load(tmp_path / "bad.npz")
     arrays = dict(np.load(p))
     del arrays["boxes"]
@@ -129,9 +131,17 @@ def test_frame_set_round_trip_and_errors(tmp_path):
         FrameSet.load(tmp_path / "missing.npz")
     arrays = dict(np.load(p))
     arrays["box_label"] = np.full_like(arrays["box_label"], 20)
+    np.savez(tmp_path / "changed.npz", **arrays)
+    with pytest.raises(FrameSetError, match=r"changed\.npz: field 'checksum': does not match"):
+        FrameSet.load(tmp_path / "changed.npz")
+    arrays["checksum"] = np.str_(checksum(arrays))  # a consistent checksum: the field check catches it
     np.savez(tmp_path / "label.npz", **arrays)
     with pytest.raises(FrameSetError, match=r"label\.npz: field 'box_label'"):
         FrameSet.load(tmp_path / "label.npz")
+    v1 = {k: v for k, v in dict(np.load(p)).items() if k != "checksum"}  # version 1: no checksum, still read
+    v1["format_version"] = np.asarray(1)
+    np.savez(tmp_path / "v1.npz", **v1)
+    assert len(FrameSet.load(tmp_path / "v1.npz")) == len(fs)
 
 
 def test_train_and_bench_scripts_smoke(tmp_path):

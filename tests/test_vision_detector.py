@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from intent.taxonomy import GRASP_LABELS
-from intent.vision.detector import (STRIDE, Detections, Detector, DetectorConfig, DetectorError, DetectorNet, decode,
+from intent.vision.detector import (STRIDE, checkpoint_sha256, Detections, Detector, DetectorConfig, DetectorError, DetectorNet, decode,
                                     fuse_bn)
 from intent.vision.train import TARGET_KEYS, TrainConfig, detection_loss, make_targets
 
@@ -186,11 +186,27 @@ def test_bad_checkpoints_are_refused_by_name(det, tmp_path):
     state = det.state()
     for change, match in ((dict(version=99), "field 'version'"), (dict(input_size=[10, 10]), "field 'input_size'"),
                           (dict(config={**state["config"], "neck": 5}), "field 'state_dict'"),
-                          (dict(config={"width": 3}), "field 'config'")):
+                          (dict(config={"width": 3}), "field 'config'"),
+                          (dict(config={**state["config"], "neck": 10 ** 6}), "field 'config'"),  # no huge allocation
+                          (dict(labels=None), "field 'labels'")):
         p = tmp_path / "x.pt"
-        torch.save({**state, **change}, p)
+        ck = {**state, **change}
+        ck["sha256"] = checkpoint_sha256(ck)  # past the checksum: the field checks themselves
+        torch.save(ck, p)
         with pytest.raises(DetectorError, match=match):
             Detector.load(p)
+    # the checksum: a changed weight or entry, or none at all, in a version 2 checkpoint
+    w = {k: v.clone() for k, v in state["state_dict"].items()}
+    first = next(k for k, v in w.items() if v.is_floating_point())
+    w[first].view(-1)[0] += 1e-6
+    for ck in ({**state, "state_dict": w}, {**state, "meta": {"preset": "x"}},
+               {k: v for k, v in state.items() if k != "sha256"}):
+        torch.save(ck, tmp_path / "x.pt")
+        with pytest.raises(DetectorError, match=r"x\.pt: field 'sha256'"):
+            Detector.load(tmp_path / "x.pt")
+    v1 = {k: v for k, v in state.items() if k != "sha256"}  # version 1: no checksum, still read
+    torch.save({**v1, "version": 1}, tmp_path / "v1.pt")
+    assert Detector.load(tmp_path / "v1.pt").config == det.config
 
 
 def test_ranked_lists_each_box_for_its_top_labels():

@@ -15,8 +15,11 @@ subject        str scalar                   subject id
 session        str scalar                   session id (e.g. "cw", "ccw")
 trial          int scalar                   trial / repetition id (cross-validation groups)
 kind           str scalar, optional         "trial" (default) or "mvc" (calibration recording)
-format_version int scalar, optional         1
+format_version int scalar, optional         2 (absent: 1)
+checksum       str scalar (version >= 2)    SHA-256 over every other field (``intent.npzfile``)
 ============== ============================ ====================================================
+
+Version 1 files (no checksum; written before it existed or by other tools) are still read.
 
 A trial file holds one trial: its nonzero labels are all the same grasp (``grasp_label``).
 MVC recordings of a subject (``kind="mvc"``, label all 0) give the normalisation reference.
@@ -43,7 +46,6 @@ import os
 import re
 import shutil
 import tempfile
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Tuple, Union
@@ -53,12 +55,13 @@ import numpy as np
 from intent.taxonomy import N_CLASSES, PHASES, label_id
 
 from intent.fileio import atomic_path, file_sha256
+from intent.npzfile import checksum, read_npz
 from .config import generic_channel_names
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: adds ``checksum``; version 1 files are still read
 KINDS: Tuple[str, ...] = ("trial", "mvc")
 REQUIRED_FIELDS: Tuple[str, ...] = ("emg", "fs", "label", "channels", "subject", "session", "trial")
-OPTIONAL_FIELDS: Tuple[str, ...] = ("phase", "kind", "format_version")
+OPTIONAL_FIELDS: Tuple[str, ...] = ("phase", "kind", "format_version", "checksum")
 
 PathLike = Union[str, Path]
 
@@ -209,49 +212,36 @@ def write_recording(path: PathLike, rec: Recording) -> Path:
     }
     if rec.phase is not None:
         arrays["phase"] = rec.phase
+    arrays["checksum"] = np.str_(checksum(arrays))
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez(tmp, **arrays)
     return path
 
 
-def _open_npz(path: Path):
-    if not path.is_file():
-        raise _fail(str(path), None, "no such file")
-    if path.stat().st_size == 0:
-        raise _fail(str(path), None, "file is empty")
-    # np.load would try to unpickle anything that is not a zip archive (and refuse, with a
-    # message suggesting allow_pickle); say plainly what is wrong instead.
-    if not zipfile.is_zipfile(path):
-        raise _fail(str(path), None, "not an .npz (zip) archive: truncated or corrupt file?")
-    try:
-        return np.load(path, allow_pickle=False)
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise _fail(str(path), None, f"not a readable .npz archive (truncated or corrupt?): {exc}") from None
-
-
-def _get(npz, path: Path, name: str):
-    try:
-        return npz[name]
-    except KeyError:
-        raise _fail(str(path), name, "missing") from None
-    except ValueError as exc:  # object arrays need pickle, which is never allowed
-        raise _fail(str(path), name, f"cannot be read without unpickling ({exc})") from None
-    except (zipfile.BadZipFile, EOFError, OSError) as exc:  # zlib/CRC errors of a damaged member
-        raise _fail(str(path), name, f"damaged data (truncated or corrupt file?): {exc}") from None
+def _version(path: Path, arrays: Dict[str, np.ndarray]) -> int:
+    if "format_version" not in arrays:
+        return 1
+    v = arrays["format_version"]
+    if v.shape != () or v.dtype.kind not in "iu":
+        raise _fail(str(path), "format_version", f"must be an integer scalar, got {v.dtype} {v.shape}")
+    version = int(v)
+    if not 1 <= version <= FORMAT_VERSION:
+        raise _fail(str(path), "format_version", f"{version}; this code reads 1..{FORMAT_VERSION}")
+    return version
 
 
 def read_recording(path: PathLike) -> Recording:
-    """Load and validate one recording file."""
+    """Load, verify (version 2 and later: the checksum) and validate one recording file."""
     path = Path(path)
-    with _open_npz(path) as npz:
-        keys = set(npz.files)
-        missing = [f for f in REQUIRED_FIELDS if f not in keys]
-        if missing:
-            raise _fail(str(path), missing[0], f"missing (required fields: {', '.join(REQUIRED_FIELDS)})")
-        values = {name: _get(npz, path, name) for name in REQUIRED_FIELDS + OPTIONAL_FIELDS if name in keys}
-    version = int(values.pop("format_version", FORMAT_VERSION))
-    if version > FORMAT_VERSION:
-        raise _fail(str(path), "format_version", f"{version}; this code reads up to {FORMAT_VERSION}")
+    values = read_npz(path, RecordingError)
+    missing = [f for f in REQUIRED_FIELDS if f not in values]
+    if missing:
+        raise _fail(str(path), missing[0], f"missing (required fields: {', '.join(REQUIRED_FIELDS)})")
+    if _version(path, values) >= 2:
+        if "checksum" not in values:
+            raise _fail(str(path), "checksum", "missing (format_version 2 files carry one)")
+        if values["checksum"].shape != () or str(values["checksum"]) != checksum(values):
+            raise _fail(str(path), "checksum", "does not match the contents: the file was changed or damaged")
     return Recording(
         emg=values["emg"], fs=values["fs"], label=values["label"], channels=tuple(values["channels"].reshape(-1)),
         subject=values["subject"], session=values["session"], trial=values["trial"],
@@ -270,18 +260,26 @@ class RecordingInfo:
     kind: str
 
 
+def _trial_id(src: str, value) -> int:
+    trial = np.asarray(value)
+    whole = trial.dtype.kind in "iu" or (trial.dtype.kind == "f" and trial.shape == () and float(trial).is_integer())
+    if trial.shape != () or not whole or int(trial) < 0:
+        raise _fail(src, "trial", f"must be an integer id >= 0, got {trial.dtype} {trial.shape}")
+    return int(trial)
+
+
 def read_info(path: PathLike) -> RecordingInfo:
+    """A recording's ids (its samples are neither read nor verified: ``read_recording`` does that)."""
     path = Path(path)
-    with _open_npz(path) as npz:
-        keys = set(npz.files)
-        for name in ("subject", "session", "trial"):
-            if name not in keys:
-                raise _fail(str(path), name, "missing")
-        subject = _scalar_str(str(path), "subject", _get(npz, path, "subject"))
-        session = _scalar_str(str(path), "session", _get(npz, path, "session"))
-        trial = int(np.asarray(_get(npz, path, "trial")).reshape(()))
-        kind = _scalar_str(str(path), "kind", _get(npz, path, "kind")) if "kind" in keys else "trial"
-    return RecordingInfo(path, subject, session, trial, kind)
+    src = str(path)
+    values = read_npz(path, RecordingError, fields=("subject", "session", "trial", "kind"))
+    for name in ("subject", "session", "trial"):
+        if name not in values:
+            raise _fail(src, name, "missing")
+    subject = _scalar_str(src, "subject", values["subject"])
+    session = _scalar_str(src, "session", values["session"])
+    kind = _scalar_str(src, "kind", values["kind"]) if "kind" in values else "trial"
+    return RecordingInfo(path, subject, session, _trial_id(src, values["trial"]), kind)
 
 
 class EmgDataset:

@@ -22,7 +22,8 @@ target_label     int8 (N,)             grasp label of the trial's object
 key              int32 (N, 4)          subject, session index, object id, trial
 object_names     str (K,)              names of the object ids
 meta             str scalar            JSON: how the frames were made
-format_version   int scalar            1
+format_version   int scalar            2 (1: no checksum; still read, unverified)
+checksum         str scalar            SHA-256 over every other field (``intent.npzfile.checksum``)
 ================ ===================== ========================================================
 
 A frame set is what the detector trains and is evaluated on; real recordings can be brought
@@ -32,7 +33,6 @@ into the same format (any source of boxes and masks).  Errors name the file and 
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Sequence, Union
@@ -40,11 +40,12 @@ from typing import Any, Dict, List, Sequence, Union
 import numpy as np
 
 from intent.fileio import atomic_path
+from intent.npzfile import checksum, read_npz
 from intent.taxonomy import GRASP_LABELS, PHASE_COLUMNS
 
 from .metrics import ImageTruth
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: adds ``checksum``
 PathLike = Union[str, Path]
 
 FRAME_FIELDS = ("images", "entity", "fg", "t", "column", "gaze_xy", "gaze_confidence", "target_label", "key")
@@ -85,7 +86,11 @@ class FrameSet:
 
     def __post_init__(self) -> None:
         for name, dt in DTYPES.items():
-            setattr(self, name, np.asarray(getattr(self, name), dt))
+            value = getattr(self, name)
+            if np.asarray(value).dtype.kind not in "biuf":
+                raise FrameSetError(f"{self.source}: field '{name}': must be numeric ({np.dtype(dt).name}), "
+                                    f"got {np.asarray(value).dtype}")
+            setattr(self, name, np.asarray(value).astype(dt, copy=False))
         self.object_names = np.asarray(self.object_names, str)
         self._starts = None
         self.validate()
@@ -114,7 +119,9 @@ class FrameSet:
         for name, shape in want.items():
             if getattr(self, name).shape != shape:
                 raise fail(name, f"must have shape {shape}, got {getattr(self, name).shape}")
-        m = len(self.boxes)
+        if self.object_names.ndim != 1:
+            raise fail("object_names", f"must be a list of names (1-D), got shape {self.object_names.shape}")
+        m = len(self.boxes) if self.boxes.ndim else 0
         if self.boxes.shape != (m, 4):
             raise fail("boxes", f"must have shape (M, 4), got {self.boxes.shape}")
         for name in BOX_FIELDS[1:]:
@@ -182,32 +189,47 @@ class FrameSet:
         arrays["object_names"] = self.object_names
         arrays["meta"] = np.asarray(json.dumps(self.meta, allow_nan=False))
         arrays["format_version"] = np.asarray(FORMAT_VERSION)
+        arrays["checksum"] = np.str_(checksum(arrays))
         with atomic_path(path, suffix=".npz") as tmp:
             np.savez_compressed(tmp, **arrays)
         return Path(path)
 
     @classmethod
     def load(cls, path: PathLike) -> "FrameSet":
+        """Read and verify a frame set; version 1 files (no checksum) are read unverified."""
         path = Path(path)
         src = str(path)
+        arrays = read_npz(path, FrameSetError)
+        for name in FRAME_FIELDS + BOX_FIELDS + ("object_names",):
+            if name not in arrays:
+                raise FrameSetError(f"{src}: field '{name}': missing (not a frame set?)")
+        version = _version(src, arrays)
+        if version >= 2:
+            if "checksum" not in arrays:
+                raise FrameSetError(f"{src}: field 'checksum': missing (a version {version} file has one)")
+            if str(arrays["checksum"]) != checksum(arrays):
+                raise FrameSetError(f"{src}: field 'checksum': does not match the contents: the file was changed "
+                                    "or damaged; rebuild it (envs.frame_sets.load_or_build does)")
         try:
-            npz = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-            raise FrameSetError(f"{src}: not a readable frame set (.npz): {e}") from None
-        with npz:
-            kw: Dict[str, Any] = {}
-            for name in FRAME_FIELDS + BOX_FIELDS + ("object_names",):
-                if name not in npz.files:
-                    raise FrameSetError(f"{src}: field '{name}': missing")
-                try:
-                    kw[name] = npz[name]
-                except ValueError as e:  # object arrays need pickle
-                    raise FrameSetError(f"{src}: field '{name}': unreadable: {e}") from None
-            version = int(npz["format_version"]) if "format_version" in npz.files else 1
-            if version > FORMAT_VERSION:
-                raise FrameSetError(f"{src}: field 'format_version': {version} is newer than this reader ({FORMAT_VERSION})")
-            meta = json.loads(str(npz["meta"])) if "meta" in npz.files else {}
+            meta = json.loads(str(arrays["meta"])) if "meta" in arrays else {}
+        except ValueError as e:
+            raise FrameSetError(f"{src}: field 'meta': not JSON ({e})") from None
+        if not isinstance(meta, dict):
+            raise FrameSetError(f"{src}: field 'meta': must be a JSON object, got {type(meta).__name__}")
+        kw = {name: arrays[name] for name in FRAME_FIELDS + BOX_FIELDS + ("object_names",)}
         return cls(**kw, meta=meta, source=src)
+
+
+def _version(src: str, arrays: Dict[str, np.ndarray]) -> int:
+    if "format_version" not in arrays:
+        return 1
+    v = arrays["format_version"]
+    if v.shape != () or v.dtype.kind not in "iu":
+        raise FrameSetError(f"{src}: field 'format_version': must be an integer scalar, got {v.dtype} {v.shape}")
+    version = int(v)
+    if not 1 <= version <= FORMAT_VERSION:
+        raise FrameSetError(f"{src}: field 'format_version': {version}; this reader reads 1..{FORMAT_VERSION}")
+    return version
 
 
 def truths(frames: FrameSet, min_pixels: int = 0) -> List[ImageTruth]:

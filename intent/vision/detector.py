@@ -33,7 +33,9 @@ from intent.taxonomy import GRASP_LABELS, GRASP_NAMES
 from .boxes import nms
 
 CHECKPOINT_FORMAT = "graspfusion.vision.detector"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: adds ``sha256`` (version 1 checkpoints are read, unverified)
+#: widest layer a checkpoint may ask for (a damaged one must not allocate gigabytes)
+MAX_WIDTH = 1024
 STRIDE = 4
 DEFAULT_SIZE = (480, 270)  # width, height
 PathLike = Union[str, Path]
@@ -54,8 +56,10 @@ class DetectorConfig:
     def __post_init__(self) -> None:
         if not (16 <= int(self.width) <= 2048 and 16 <= int(self.height) <= 2048):
             raise DetectorError(f"input size must be 16..2048 px per side, got {self.width} x {self.height}")
-        if len(self.channels) != 4 or min(self.channels) < 1:
-            raise DetectorError(f"channels must be 4 positive widths, got {self.channels}")
+        if len(self.channels) != 4 or not all(1 <= c <= MAX_WIDTH for c in self.channels):
+            raise DetectorError(f"channels must be 4 widths in 1..{MAX_WIDTH}, got {self.channels}")
+        if not 1 <= self.neck <= MAX_WIDTH:
+            raise DetectorError(f"neck must be a width in 1..{MAX_WIDTH}, got {self.neck}")
         if not self.labels or len(set(self.labels)) != len(self.labels):
             raise DetectorError(f"labels must be distinct grasp labels, got {self.labels}")
 
@@ -289,7 +293,7 @@ class Detector:
 
     # --- checkpoints ---------------------------------------------------------------------
     def state(self) -> Dict[str, Any]:
-        return {
+        ck = {
             "format": CHECKPOINT_FORMAT,
             "version": CHECKPOINT_VERSION,
             "config": self.config.to_dict(),
@@ -299,6 +303,8 @@ class Detector:
             "state_dict": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
             "meta": self.meta,
         }
+        ck["sha256"] = checkpoint_sha256(ck)
+        return ck
 
     def save(self, path: PathLike) -> Path:
         from intent.fileio import atomic_path
@@ -335,17 +341,23 @@ class Detector:
         version = ck.get("version")
         if not isinstance(version, int) or version > CHECKPOINT_VERSION or version < 1:
             raise fail("version", f"unsupported version {version!r} (this code reads 1..{CHECKPOINT_VERSION})")
+        if version >= 2:
+            try:
+                intact = ck.get("sha256") == checkpoint_sha256(ck)
+            except (TypeError, ValueError, AttributeError, RuntimeError):
+                intact = False
+            if not intact:
+                raise fail("sha256", "missing or does not match the contents: the checkpoint was changed or damaged")
         for key in ("config", "state_dict", "labels", "input_size"):
             if key not in ck:
                 raise fail(key, "missing")
         try:
             config = DetectorConfig.from_dict(ck["config"])
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise fail("config", f"invalid: {e}") from None
-        if list(ck["labels"]) != list(config.labels):
-            raise fail("labels", f"{ck['labels']} disagree with the config's {list(config.labels)}")
-        if list(ck["input_size"]) != [config.width, config.height]:
-            raise fail("input_size", f"{ck['input_size']} disagrees with the config's {[config.width, config.height]}")
+        for key, want in (("labels", list(config.labels)), ("input_size", [config.width, config.height])):
+            if not isinstance(ck[key], (list, tuple)) or list(ck[key]) != want:
+                raise fail(key, f"{ck[key]!r} disagrees with the config's {want}")
         if not all(v in GRASP_LABELS for v in config.labels):
             raise fail("labels", f"grasp labels must be in 1..13, got {list(config.labels)}")
         net = DetectorNet(config)
@@ -358,6 +370,21 @@ class Detector:
             raise fail("state_dict", f"does not fit the architecture: {str(e).splitlines()[0]}") from None
         meta = ck.get("meta") or {}
         return cls(config, net, meta if isinstance(meta, dict) else {})
+
+
+def checkpoint_sha256(ck: Dict[str, Any]) -> str:
+    """SHA-256 over a checkpoint's plain entries (as sorted JSON) and its tensors' names, dtypes,
+    shapes and bytes; ``sha256`` itself is left out."""
+    import hashlib
+    import json
+
+    plain = {k: v for k, v in ck.items() if k not in ("sha256", "state_dict")}
+    h = hashlib.sha256(json.dumps(plain, sort_keys=True, default=repr).encode())
+    for name in sorted(ck.get("state_dict", {})):
+        t = ck["state_dict"][name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
 
 
 def decode(out: torch.Tensor, config: DetectorConfig, score_threshold: float = 0.1, iou_threshold: float = 0.5,

@@ -146,7 +146,7 @@ def read_info(path: PathLike) -> Dict[str, float]:
         raw = json.loads(path.read_text(encoding="utf-8"))
     except OSError as e:
         raise _fail(src, None, f"cannot read: {e.strerror or e}") from None
-    except json.JSONDecodeError as e:
+    except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
         raise _fail(src, None, f"not valid JSON: {e}") from None
     if not isinstance(raw, dict):
         raise _fail(src, None, "top level must be a JSON object")
@@ -155,10 +155,44 @@ def read_info(path: PathLike) -> Dict[str, float]:
         v = raw.get(key)
         if v is None:
             raise _fail(src, key, "missing")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise _fail(src, key, f"must be a finite number, got {v!r}")
-        out[key] = float(v)
+        try:
+            number = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+        except OverflowError:  # an integer beyond float range
+            number = math.nan
+        if not math.isfinite(number):
+            raise _fail(src, key, f"must be a finite number, got {str(v)[:40]}")
+        out[key] = number
     return out
+
+
+def _read_rows(f, src: str) -> Tuple[List[str], str, List[List[float]]]:
+    """Header, time column and numeric rows of an open Pupil gaze CSV."""
+    reader = csv.reader(f)
+    header = next(reader, None)
+    if header is None:
+        raise _fail(src, None, "empty file (no header row)")
+    header = [h.strip() for h in header]
+    time_col = next((c for c in TIME_COLUMNS if c in header), None)
+    missing = ([] if time_col else ["gaze_timestamp"]) + [c for c in REQUIRED if c not in header]
+    if missing:
+        raise _fail(src, missing[0], f"missing column{'s' if len(missing) > 1 else ''} "
+                    f"{', '.join(missing)} (header has: {', '.join(header) or 'nothing'})")
+    cols = [header.index(c) for c in (time_col,) + REQUIRED]
+    names = (time_col,) + REQUIRED
+    rows: List[List[float]] = []
+    for r, row in enumerate(reader, start=2):  # line numbers, header = line 1
+        if not row or all(not c.strip() for c in row):
+            continue
+        vals = []
+        for c, name in zip(cols, names):
+            if c >= len(row):
+                raise _fail(src, name, f"line {r}: missing value (row has {len(row)} columns)")
+            try:
+                vals.append(float(row[c]))
+            except ValueError:
+                raise _fail(src, name, f"line {r}: not a number: {row[c]!r}") from None
+        rows.append(vals)
+    return header, time_col, rows
 
 
 def read_pupil_gaze(path: PathLike, offset: Optional[float] = None,
@@ -183,32 +217,13 @@ def read_pupil_gaze(path: PathLike, offset: Optional[float] = None,
         f = open(path, newline="", encoding="utf-8-sig")
     except OSError as e:
         raise _fail(src, None, f"cannot read: {e.strerror or e}") from None
-    with f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None:
-            raise _fail(src, None, "empty file (no header row)")
-        header = [h.strip() for h in header]
-        time_col = next((c for c in TIME_COLUMNS if c in header), None)
-        missing = ([] if time_col else ["gaze_timestamp"]) + [c for c in REQUIRED if c not in header]
-        if missing:
-            raise _fail(src, missing[0], f"missing column{'s' if len(missing) > 1 else ''} "
-                        f"{', '.join(missing)} (header has: {', '.join(header) or 'nothing'})")
-        cols = [header.index(c) for c in (time_col,) + REQUIRED]
-        names = (time_col,) + REQUIRED
-        rows: List[List[float]] = []
-        for r, row in enumerate(reader, start=2):  # line numbers, header = line 1
-            if not row or all(not c.strip() for c in row):
-                continue
-            vals = []
-            for c, name in zip(cols, names):
-                if c >= len(row):
-                    raise _fail(src, name, f"line {r}: missing value (row has {len(row)} columns)")
-                try:
-                    vals.append(float(row[c]))
-                except ValueError:
-                    raise _fail(src, name, f"line {r}: not a number: {row[c]!r}") from None
-            rows.append(vals)
+    try:
+        with f:
+            header, time_col, rows = _read_rows(f, src)
+    except UnicodeDecodeError as e:
+        raise _fail(src, None, f"not a UTF-8 text file (byte {e.start}: {e.reason}); is it a gaze_positions.csv?") from None
+    except csv.Error as e:
+        raise _fail(src, None, f"not a readable CSV file ({e})") from None
     if not rows:
         raise _fail(src, None, "no gaze samples (header only)")
     a = np.asarray(rows, float)

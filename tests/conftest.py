@@ -1,0 +1,27 @@
+"""Shared test settings: the hypothesis profiles of the fuzz suite (tests/test_fuzz_*.py).
+
+``ci`` (default) is small and derandomized, so `make test` runs the same cases every time and
+the fuzz suite stays within its minute on 2 cores; ``HYPOTHESIS_PROFILE=long`` runs 20x as many
+(also derandomized: the same long run reproduces).  The summary line counts the loader calls.
+"""
+
+import os
+
+from hypothesis import HealthCheck, settings
+
+_COMMON = dict(deadline=None, derandomize=True, print_blob=True, database=None,
+               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                      HealthCheck.function_scoped_fixture, HealthCheck.filter_too_much])
+settings.register_profile("ci", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "20")), **_COMMON)
+settings.register_profile("long", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "400")), **_COMMON)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_terminal_summary(terminalreporter):
+    from fuzz_support import COUNTS
+
+    if COUNTS:
+        total = sum(COUNTS.values())
+        errors = sum(v for k, v in COUNTS.items() if k.endswith(":clean error"))
+        terminalreporter.write_line(f"fuzz: {total} malformed-input cases ({errors} clean errors, "
+                                    f"{total - errors} loaded unchanged or valid)")

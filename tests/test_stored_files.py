@@ -1,0 +1,217 @@
+"""Stored files: checksums and versions (README "Stored files"), the shared .npz reader
+(intent/npzfile.py), and one regular test per loader bug the fuzz suite (tests/test_fuzz_*.py)
+found: each failed before its fix with an exception other than the loader's own error class."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from intent.emg.dataset import Recording, RecordingError, read_info, read_recording, write_recording
+from intent.npzfile import checksum, read_npz
+
+
+def _recording():
+    return Recording(emg=np.arange(30.0).reshape(10, 3), fs=500.0, label=np.zeros(10, np.int16),
+                     channels=("a", "b", "c"), subject="s1", session="cw", trial=1)
+
+
+def _huge_member_npz(path, name="emg"):
+    """An archive whose member declares 10^12 float64 values and holds a few bytes."""
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": (10 ** 12,)})
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr(f"{name}.npy", buf.getvalue() + bytes(64))
+    return path
+
+
+# --- the shared reader --------------------------------------------------------------------------
+
+def test_read_npz_reads_what_numpy_writes(tmp_path):
+    a = {"x": np.arange(12.0).reshape(3, 4), "f": np.asfortranarray(np.ones((2, 3), np.int16)),
+         "s": np.str_("text"), "u": np.array(["ab", "c"]), "e": np.zeros((0, 2)), "b": np.array([True, False])}
+    np.savez_compressed(tmp_path / "a.npz", **a)
+    back = read_npz(tmp_path / "a.npz")
+    assert set(back) == set(a)
+    for k in a:
+        assert back[k].dtype == np.asarray(a[k]).dtype and np.array_equal(back[k], a[k]), k
+    assert back["f"].flags.f_contiguous
+    assert set(read_npz(tmp_path / "a.npz", fields=("x", "missing"))) == {"x"}
+
+
+def test_read_npz_refuses_huge_declared_sizes_without_allocating(tmp_path):
+    # np.load allocates the declared 8 TB (MemoryError) or, for sizes that fit, gigabytes before
+    # finding the data missing; read_npz compares the declared size with the member's first
+    with pytest.raises(RecordingError, match=r"huge\.npz: field 'emg': declares 8000000000000 bytes"):
+        read_npz(_huge_member_npz(tmp_path / "huge.npz"), RecordingError)
+
+
+def test_read_npz_refuses_pickles_npy_files_and_bad_crcs(tmp_path):
+    np.savez(tmp_path / "o.npz", o=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(ValueError, match=r"o\.npz: field 'o': holds Python objects"):
+        read_npz(tmp_path / "o.npz")
+    np.save(tmp_path / "plain.npy", np.arange(3))
+    with pytest.raises(ValueError, match=r"plain\.npy: not an \.npz"):
+        read_npz(tmp_path / "plain.npy")
+    np.savez(tmp_path / "c.npz", x=np.arange(100.0))
+    raw = bytearray((tmp_path / "c.npz").read_bytes())
+    raw[200] ^= 0xFF  # inside the stored member: only its CRC-32 tells
+    (tmp_path / "c.npz").write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match=r"c\.npz: field 'x': not readable .*CRC"):
+        read_npz(tmp_path / "c.npz")
+
+
+def test_checksum_covers_names_dtypes_shapes_and_bytes():
+    base = {"a": np.arange(4.0), "b": np.str_("x")}
+    ref = checksum(base)
+    assert checksum({**base, "checksum": np.str_("whatever")}) == ref
+    for other in ({**base, "a": np.arange(4.0).astype(np.float32)}, {**base, "a": np.arange(4.0).reshape(2, 2)},
+                  {**base, "c": np.arange(0)}, {"a": base["a"]}, {"a2": base["a"], "b": base["b"]}):
+        assert checksum(other) != ref
+
+
+# --- EMG recordings: format version 2 with a checksum --------------------------------------------
+
+def test_recordings_carry_a_checksum_and_version_1_files_still_read(tmp_path):
+    path = write_recording(tmp_path / "r.npz", _recording())
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    assert int(arrays["format_version"]) == 2 and str(arrays["checksum"]) == checksum(arrays)
+    changed = {**arrays, "emg": arrays["emg"] + 1e-9}
+    np.savez(tmp_path / "changed.npz", **changed)
+    with pytest.raises(RecordingError, match=r"changed\.npz: field 'checksum': does not match"):
+        read_recording(tmp_path / "changed.npz")
+    np.savez(tmp_path / "nosum.npz", **{k: v for k, v in arrays.items() if k != "checksum"})
+    with pytest.raises(RecordingError, match=r"nosum\.npz: field 'checksum': missing"):
+        read_recording(tmp_path / "nosum.npz")
+    v1 = {k: v for k, v in arrays.items() if k != "checksum"}
+    v1["format_version"] = np.int64(1)
+    np.savez(tmp_path / "v1.npz", **v1)
+    assert read_recording(tmp_path / "v1.npz").trial == 1
+    np.savez(tmp_path / "v9.npz", **{**arrays, "format_version": np.int64(9)})
+    with pytest.raises(RecordingError, match=r"v9\.npz: field 'format_version': 9; this code reads 1\.\.2"):
+        read_recording(tmp_path / "v9.npz")
+
+
+def test_recording_loaders_with_huge_or_odd_fields(tmp_path):
+    with pytest.raises(RecordingError, match=r"huge\.npz: field 'emg': declares"):
+        read_recording(_huge_member_npz(tmp_path / "huge.npz"))
+    path = write_recording(tmp_path / "r.npz", _recording())
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(tmp_path / "t.npz", **{**arrays, "trial": np.str_("two")})
+    with pytest.raises(RecordingError, match=r"t\.npz: field 'trial'"):  # was a bare ValueError
+        read_info(tmp_path / "t.npz")
+    np.savez(tmp_path / "v.npz", **{**arrays, "format_version": np.str_("2")})
+    with pytest.raises(RecordingError, match=r"v\.npz: field 'format_version': must be an integer"):
+        read_recording(tmp_path / "v.npz")
+
+
+# --- sessions --------------------------------------------------------------------------------------
+
+def test_session_metadata_with_odd_trial_values_names_the_field(tmp_path):
+    from intent.sessions import SessionError, read_session, write_session
+    from test_sessions import small_session
+
+    path = write_session(tmp_path / "s.npz", small_session())
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta_json"]))
+    for bad in ("three", 1e400):  # int("three") / int(inf) escaped as ValueError / OverflowError
+        meta["trials"][0]["label"] = bad
+        arrays["meta_json"] = np.str_(json.dumps(meta))
+        arrays["checksum"] = np.str_(checksum(arrays))
+        np.savez(tmp_path / "m.npz", **arrays)
+        with pytest.raises(SessionError, match=r"m\.npz: field 'meta_json': malformed trial"):
+            read_session(tmp_path / "m.npz")
+
+
+# --- per-trial results -----------------------------------------------------------------------------
+
+def _trial_file(tmp_path):
+    from envs.protocol_run import TrialKey, save_trial
+
+    packed = {"meta": {"fused": {"outcome": "success", "commands": [], "applied": [], "events": {}, "wall": 0.1}},
+              "arrays": {"fused/log/t": np.arange(3.0), "fused/truth_phase": np.zeros(3, np.int8),
+                         "fused/truth_column": np.zeros(3, np.int8), "fused/step_latency_ms": np.ones(3)}}
+    path = tmp_path / "trial.npz"
+    save_trial(path, TrialKey(0, "cw", 0, "die", 1), "K", packed)
+    return path
+
+
+def _resave(path, out, **changes):
+    import hashlib
+
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays.update(changes)
+    arrays = {k: v for k, v in arrays.items() if v is not None}
+    digest = hashlib.sha256(str(arrays["header"]).encode())
+    for k in sorted(arrays):
+        if k not in ("header", "sha256"):
+            digest.update(k.encode())
+            digest.update(np.ascontiguousarray(arrays[k]).tobytes())
+    arrays["sha256"] = np.str_(digest.hexdigest())
+    np.savez(out, **arrays)
+    return out
+
+
+def test_trial_results_of_the_wrong_kind_are_trial_file_errors(tmp_path):
+    from envs.protocol_run import TrialFileError, load_trial
+
+    path = _trial_file(tmp_path)
+    assert load_trial(path, "K")["policies"]["fused"]["outcome"] == "success"
+    header = json.loads(str(np.load(path)["header"]))
+    cases = [  # each raised AttributeError, TypeError or KeyError before
+        (_resave(path, tmp_path / "list.npz", header=np.str_(json.dumps([1, 2]))), "field 'header': must be a JSON object"),
+        (_resave(path, tmp_path / "nopol.npz", header=np.str_(json.dumps({**header, "policies": None}))),
+         "field 'header': entry 'policies'"),
+        (_resave(path, tmp_path / "noarr.npz", **{"fused/step_latency_ms": None}),
+         "field 'fused/step_latency_ms': missing"),
+    ]
+    for p, match in cases:
+        with pytest.raises(TrialFileError, match=rf"{p.name}: {match}"):
+            load_trial(p, "K")
+    np.save(tmp_path / "plain.npy", np.arange(3))  # np.load returns an array, not an archive
+    with pytest.raises(TrialFileError, match=r"plain\.npy: not an \.npz"):
+        load_trial(tmp_path / "plain.npy")
+
+
+# --- frame sets ------------------------------------------------------------------------------------
+
+def test_frame_set_with_scalar_or_text_fields_names_the_field(tmp_path):
+    from intent.vision.dataset import FrameSet, FrameSetError
+    from test_fuzz_files import frame_set_file
+
+    path = frame_set_file.__wrapped__(tmp_path)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    for name, value, match in (("boxes", np.asarray(1e300), "field 'boxes'"),        # len() of a 0-d array
+                               ("object_names", np.str_("die"), "field 'object_names'"),
+                               ("t", np.str_("text"), "field 't': must be numeric"),   # a bare ValueError
+                               ("format_version", np.str_("x"), "field 'format_version'")):
+        bad = {**arrays, name: value}
+        bad["checksum"] = np.str_(checksum(bad))
+        np.savez(tmp_path / "bad.npz", **bad)
+        with pytest.raises(FrameSetError, match=rf"bad\.npz: {match}"):
+            FrameSet.load(tmp_path / "bad.npz")
+
+
+# --- gaze files -----------------------------------------------------------------------------------
+
+def test_gaze_files_that_are_not_utf8_or_hold_huge_numbers(tmp_path):
+    from intent.vision.gaze_io import GazeFormatError, read_info, read_pupil_gaze
+
+    (tmp_path / "gaze_positions.csv").write_bytes(b"\x80\x81gaze_timestamp,confidence\n")
+    with pytest.raises(GazeFormatError, match=r"gaze_positions\.csv: not a UTF-8 text file"):
+        read_pupil_gaze(tmp_path / "gaze_positions.csv")  # was a bare UnicodeDecodeError
+    (tmp_path / "info.player.json").write_bytes(b'{"start_time_synced_s": \xff}')
+    with pytest.raises(GazeFormatError, match=r"info\.player\.json: not valid JSON"):
+        read_info(tmp_path / "info.player.json")
+    (tmp_path / "info.player.json").write_text('{"start_time_synced_s": 1' + "0" * 400 + ', "start_time_system_s": 1}')
+    with pytest.raises(GazeFormatError, match=r"info\.player\.json: field 'start_time_synced_s': must be a finite"):
+        read_info(tmp_path / "info.player.json")  # was an OverflowError
