@@ -25,7 +25,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from intent.emg.classifier import ForestParams, ModelFileError, load_model, save_model
 from intent.emg.dataset import EmgDataset
 from intent.emg.evaluation import EvalSettings, SubjectData, fit_ggs_model, prepare_subject, trial_folds, training_mvc
-from intent.fileio import write_json
+from intent.fileio import read_json, write_json
 
 CALIBRATION_FOLDS = 2
 
@@ -89,13 +89,14 @@ def cached_model(path: Path, key: Dict[str, Any], make) -> Any:
     want = json.loads(json.dumps(key))
     if path.is_file() and key_path.is_file():
         try:
-            if json.loads(key_path.read_text()) == want:
+            stored = read_json(key_path, ValueError, checked=True)
+            if {k: v for k, v in stored.items() if k != "checksum"} == want:
                 return load_model(path)
         except (ModelFileError, ValueError, OSError):
-            pass  # damaged or foreign: retrain below
+            pass  # damaged, foreign or older: retrain below
     model = make()
     save_model(model, path)
-    write_json(key_path, want)
+    write_json(key_path, want, checksum=True)
     return model
 
 

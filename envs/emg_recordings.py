@@ -29,13 +29,15 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 import numpy as np
 
 from envs import sources
-from intent.fileio import write_json
+from intent.fileio import file_sha256, read_json, write_json
 from intent.emg.dataset import Recording, write_recording
 from intent.taxonomy import GRASP_LABELS, GRASP_NAMES
 from sim import protocol
 from sim.emg import EmgSynthConfig, SubjectEmg
 
 MANIFEST = "manifest.json"
+#: 2: the manifest carries ``checksum`` and the SHA-256 of every recording (``sha256``)
+MANIFEST_VERSION = 2
 # bump when the generator's numbers change for the same config and seed; 2: this module moved from
 # scripts/_emg_dataset.py to envs/ (same numbers; the source fingerprint changed with the move)
 GENERATOR_VERSION = 2
@@ -105,13 +107,32 @@ def generation_key(config: EmgSynthConfig, seed: int, subjects: Sequence[Any], o
 
 
 def load_manifest(root: "str | Path") -> Optional[Dict[str, Any]]:
-    path = Path(root) / MANIFEST
+    """The folder's manifest when it and every recording it lists are intact, else None (the
+    caller regenerates the folder): a missing, damaged, foreign or older (unverifiable) manifest,
+    or a recording that is missing or changed since it was written."""
+    root = Path(root)
+    path = root / MANIFEST
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        manifest = read_json(path, ValueError, version=MANIFEST_VERSION, checked=True)
+        digests = manifest["sha256"]
+        if not isinstance(digests, dict):
+            return None
+        for rel, digest in digests.items():
+            if file_sha256(root / rel) != digest:
+                return None
+    except (OSError, ValueError, KeyError):
         return None
+    return manifest
+
+
+def write_manifest(root: Path, manifest: Dict[str, Any], files: Sequence[str]) -> Dict[str, Any]:
+    """Write ``manifest`` (with its version, the recordings' SHA-256 and its checksum) last."""
+    manifest = {**manifest, "format_version": MANIFEST_VERSION,
+                "sha256": {rel: file_sha256(root / rel) for rel in sorted(files)}}
+    write_json(root / MANIFEST, manifest, checksum=True)
+    return manifest
 
 
 def write_dataset(
@@ -203,9 +224,9 @@ def write_dataset(
     }
     if extra:
         manifest["extra"] = extra
-    _remove_stale(root, {f["file"] for f in files} | {f["file"] for f in mvc_files})
-    write_json(root / MANIFEST, _finite(manifest))
-    return manifest
+    written = {f["file"] for f in files} | {f["file"] for f in mvc_files}
+    _remove_stale(root, written)
+    return write_manifest(root, _finite(manifest), sorted(written))
 
 
 def _remove_stale(root: Path, keep: set) -> None:

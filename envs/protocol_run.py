@@ -42,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
@@ -173,6 +174,16 @@ class RunConfig:
             raise ValueError(f"--vision-every must be >= 1, got {self.vision_every}")
         if self.selection not in SELECTIONS:
             raise ValueError(f"--selection must be one of {sorted(SELECTIONS)}, got {self.selection!r}")
+        if not (math.isfinite(self.grip_wait_s) and self.grip_wait_s >= 0):
+            raise ValueError(f"--grip-wait must be a finite number of seconds >= 0, got {self.grip_wait_s}")
+        if self.examples < 0:
+            raise ValueError(f"--examples must be >= 0, got {self.examples}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        from sim.emg import PRESETS as EMG_PRESETS
+
+        if self.emg_preset not in EMG_PRESETS:
+            raise ValueError(f"--emg-preset: unknown preset {self.emg_preset!r}; presets are {', '.join(EMG_PRESETS)}")
         detector = str(self.detector or DEFAULT_DETECTOR)
         return dataclasses.replace(self, subjects=subjects, objects=tuple(objects), sessions=sessions, fusion=fusion,
                                    detector=detector, cache=str(self.cache or Path(self.out) / "cache"))
@@ -675,14 +686,10 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
     for s in cfg.subject_indices():
         path = cache / "calibration" / f"s{s}.json"
         want = json.loads(json.dumps({**key_base, "subject": s}))
-        if path.is_file():
-            try:
-                stored = json.loads(path.read_text())
-                if stored.get("key") == want:
-                    out[s] = {"reliability": stored["reliability"], "reach_s": stored["reach_s"]}
-                    continue
-            except (OSError, ValueError):
-                pass
+        stored = load_calibration(path, want)
+        if stored is not None:
+            out[s] = stored
+            continue
         todo.append((s, path, want))
     if todo:
         jobs = []
@@ -719,9 +726,32 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
             rel = fit_reliability(cat["emg"], cat["vision"], cat["missing"], cat["truth"])
             out[s] = {"reliability": rel.to_dict(), "reach_s": reach_s[s]}
             path, want = fold_info[s]
-            write_json(path, json_safe({"key": want, **out[s]}))
+            write_json(path, json_safe({"format": CALIBRATION_FORMAT, "format_version": CALIBRATION_VERSION,
+                                        "key": want, **out[s]}), checksum=True)
     timing["calibration_s"] = time.perf_counter() - t0
     return out
+
+
+CALIBRATION_FORMAT = "graspfusion.calibration"
+CALIBRATION_VERSION = 1
+
+
+def load_calibration(path: Path, want: Dict[str, Any]) -> Optional[Dict[str, Any]]:
+    """A subject's cached calibration (reliability exponents, median reach duration) when the file
+    is intact (format, version, checksum) and was made for ``want``; else None: recalibrate."""
+    from intent.fileio import read_json
+
+    if not path.is_file():
+        return None
+    try:
+        stored = read_json(path, ValueError, fmt=CALIBRATION_FORMAT, version=CALIBRATION_VERSION, checked=True)
+    except ValueError:
+        return None
+    reach = stored.get("reach_s")
+    if (stored.get("key") != want or not isinstance(stored.get("reliability"), dict) or isinstance(reach, bool)
+            or not isinstance(reach, (int, float)) or not math.isfinite(reach) or reach <= 0):
+        return None
+    return {"reliability": stored["reliability"], "reach_s": reach}
 
 
 def _initargs(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dict[str, Any]]) -> tuple:
@@ -772,10 +802,13 @@ def run_protocol(cfg: RunConfig) -> Dict[str, Any]:
     """Run every stage and write the report; returns the report dictionary."""
     from envs import report as rep
 
+    from intent.vision.detector import Detector
+
     cfg = cfg.resolved()
     if not Path(cfg.detector).is_file():
         raise FileNotFoundError(f"{cfg.detector}: detector checkpoint not found; train one with `make vision` "
                                 f"(scripts/train_vision.py) or pass --detector PATH")
+    Detector.load(cfg.detector)  # a damaged or foreign checkpoint fails now, not in the workers minutes later
     t_start = time.perf_counter()
     timing: Dict[str, float] = {}
     Path(cfg.out).mkdir(parents=True, exist_ok=True)

@@ -179,9 +179,8 @@ def write_replay_training(rs: ReplaySet, root: "str | Path", seed: int, catalog_
     the decoders train on, laid out like ``envs.emg_recordings.write_dataset``'s folder (float32
     samples, subject ids ``s<index>``); reused when the sessions are the same.  Returns the
     manifest (its ``key`` identifies the training data)."""
-    from envs.emg_recordings import MANIFEST, load_manifest
+    from envs.emg_recordings import MANIFEST, load_manifest, write_manifest
     from intent.emg.dataset import write_recording
-    from intent.fileio import write_json
     from intent.sessions import read_session, trial_recordings
 
     root = Path(root)
@@ -191,6 +190,7 @@ def write_replay_training(rs: ReplaySet, root: "str | Path", seed: int, catalog_
         return old
     (root / MANIFEST).unlink(missing_ok=True)
     files = []
+    written: List[str] = []
     mvc_done = set()
     for (subject, session), path in sorted(rs.paths.items()):
         s = read_session(path)
@@ -212,8 +212,8 @@ def write_replay_training(rs: ReplaySet, root: "str | Path", seed: int, catalog_
                 if progress:
                     progress()
             write_recording(root / rel, rec)
+            written.append(str(rel))
         mvc_done.add(subject)
     manifest = {"format": "graspfusion replayed training recordings", "key": key, "trials": files,
                 "sessions": {k: str(v) for k, v in rs.checksums.items()}}
-    write_json(root / MANIFEST, manifest)
-    return manifest
+    return write_manifest(root, manifest, written)

@@ -470,6 +470,6 @@ def write_outputs(cfg, report: Dict[str, Any]) -> None:
             margins["close"][row["policy"]].append(row["close_offset_ms"])
     report["figures"] = figures.report_figures(report, out, margins)
     report["files"] = {"trials": "trials.json", "markdown": "report.md", "per_trial_results": "trials/"}
-    write_json(out / "trials.json", {"schema": "graspfusion.protocol-trials/1", "trials": per_trial})
-    write_json(out / "report.json", json_safe(report))
+    write_json(out / "trials.json", {"schema": "graspfusion.protocol-trials/1", "trials": per_trial}, checksum=True)
+    write_json(out / "report.json", json_safe(report), checksum=True)
     atomic_write_bytes(out / "report.md", markdown(report).encode("utf-8"))

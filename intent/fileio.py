@@ -85,11 +85,56 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
-def write_json(path: PathLike, obj: Any) -> Path:
+def write_json(path: PathLike, obj: Any, checksum: bool = False) -> Path:
     """Write ``obj`` as indented strict JSON, atomically; return the path.  Values must already
-    be JSON-safe (see :func:`json_safe`): a NaN raises instead of being written."""
+    be JSON-safe (see :func:`json_safe`): a NaN raises instead of being written.  With
+    ``checksum`` (``obj`` a dict), a ``"checksum"`` entry (:func:`json_checksum`) is added, which
+    :func:`read_json` verifies."""
+    if checksum:
+        obj = {**obj, "checksum": json_checksum(obj)}
     text = json.dumps(obj, indent=2, allow_nan=False) + "\n"
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def json_checksum(obj: Dict[str, Any]) -> str:
+    """SHA-256 of a JSON object's canonical text (sorted keys, compact) without its ``checksum``;
+    computed on the value as it reads back (keys as strings), so writer and reader agree."""
+    import hashlib
+
+    body = json.loads(json.dumps({k: v for k, v in obj.items() if k != "checksum"}, allow_nan=False))
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def read_json(path: PathLike, error: type = ValueError, *, fmt: Any = None, version: Any = None,
+              checked: bool = False) -> Dict[str, Any]:
+    """A JSON object from ``path``, or ``error`` naming the file (and field): unreadable, not
+    UTF-8, not JSON, not an object; with ``fmt`` / ``version``, a ``"format"`` / ``"format_version"``
+    other than those (``version`` is the highest one read); with ``checked``, a missing or wrong
+    ``"checksum"`` (see :func:`write_json`)."""
+    src = str(path)
+    try:
+        obj = json.loads(Path(path).read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise error(f"{src}: cannot read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise error(f"{src}: not a JSON file ({exc})") from None
+    if not isinstance(obj, dict):
+        raise error(f"{src}: must hold a JSON object, got {type(obj).__name__}")
+    if fmt is not None and obj.get("format") != fmt:
+        raise error(f"{src}: field 'format': {obj.get('format')!r}, expected {fmt!r}")
+    if version is not None:
+        v = obj.get("format_version")
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= version:
+            raise error(f"{src}: field 'format_version': {v!r}; this code reads 1..{version}")
+    if checked:
+        try:
+            intact = obj.get("checksum") == json_checksum(obj)
+        except ValueError:  # NaN / inf from a non-standard writer
+            intact = False
+        if not intact:
+            raise error(f"{src}: field 'checksum': missing or does not match the contents: the file was changed "
+                        "or damaged")
+    return obj
 
 
 def save_figure(fig, path: PathLike, dpi: int = 130) -> Path:

@@ -156,12 +156,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.dataset is None or args.json is None:
         parser.error("DATASET and --json are required (or use --synthetic)")
 
-    settings = EvalSettings(
-        folds=args.folds, seed=args.seed, lam=args.lam, layout=args.layout, truth=args.truth,
-        forest=ForestParams(n_estimators=args.n_estimators, max_depth=args.max_depth,
-                            min_samples_leaf=args.min_samples_leaf),
-        split_folders=tuple(args.split) if args.split else None,
-    )
+    try:
+        settings = EvalSettings(
+            folds=args.folds, seed=args.seed, lam=args.lam, layout=args.layout, truth=args.truth,
+            forest=ForestParams(n_estimators=args.n_estimators, max_depth=args.max_depth,
+                                min_samples_leaf=args.min_samples_leaf),
+            split_folders=tuple(args.split) if args.split else None,
+        )
+    except ValueError as exc:
+        parser.error(str(exc))
     n_folds = 1 if args.split else args.folds
     try:
         with warnings_once():

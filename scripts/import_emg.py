@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Import a folder of text EMG recordings (one CSV/TXT per recording) into graspfusion's format.
+r"""Import a folder of text EMG recordings (one CSV/TXT per recording) into graspfusion's format.
 
 Each text file holds one recording: a row per sample, a column per channel, optionally a header
 row with channel names.  Label and repetition come from the file name, through a regular
@@ -34,6 +34,7 @@ first).  Evaluate with scripts/evaluate_emg.py (--truth recorded uses the label 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from typing import List, Optional
 
@@ -88,12 +89,21 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if args.regex is None and args.label_column is None:
         parser.error("--regex is required (unless --label-column gives the labels)")
+    for name in ("regex", "mvc_regex"):
+        try:
+            re.compile(getattr(args, name) or "")
+        except re.error as exc:
+            parser.error(f"--{name.replace('_', '-')} {getattr(args, name)!r} is not a regular expression: {exc}")
+    try:
+        label_map = _label_map(args.label_map)
+    except argparse.ArgumentTypeError as exc:
+        parser.error(str(exc))
     spec = ImportSpec(
         fs=args.fs, regex=args.regex if args.regex is not None else "", mvc_regex=args.mvc_regex,
         label_column=args.label_column,
         channels=tuple(c.strip() for c in args.channels.split(",")) if args.channels else None,
         usecols=args.usecols, delimiter=args.delimiter, subject=args.subject, session=args.session,
-        label_map=_label_map(args.label_map), patterns=tuple(args.glob),
+        label_map=label_map, patterns=tuple(args.glob),
     )
     try:
         written, skipped = import_text_recordings(args.src_dir, args.out_dir, spec)

@@ -74,8 +74,8 @@ def write_trial_recordings(session, folder: Path) -> List[Path]:
             rel = Path(rec.subject) / "mvc" / f"mvc_{i - n_trials:02d}.npz"
             entries.append({"file": str(rel), "mvc": session.mvc[i - n_trials].muscle})
         paths.append(write_recording(folder / rel, rec))
-    write_json(folder / "manifest.json", {"format": "graspfusion recordings cut from a session",
-                                          "session_source": session.source, "files": entries})
+    write_json(folder / "manifest.json", {"format": "graspfusion recordings cut from a session", "format_version": 1,
+                                          "session_source": session.source, "files": entries}, checksum=True)
     return paths
 
 

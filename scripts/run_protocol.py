@@ -90,7 +90,7 @@ def main(argv=None) -> int:
                     progress=not args.no_progress, replay=args.replay)
     try:
         report = run_protocol(cfg)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, OSError) as e:  # bad options or input files; an --out that cannot be created
         print(f"run_protocol: error: {e}", file=sys.stderr)
         return 2
     acc = report["accuracy_per_phase"]

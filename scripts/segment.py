@@ -41,10 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        rec = read_recording(args.recording)
-    except RecordingError as exc:
+        return _segment(args)
+    except (RecordingError, ValueError, OSError) as exc:  # bad file, bad --k / --lam, a --json that cannot be written
         print(f"segment: error: {exc}", file=sys.stderr)
         return 2
+
+
+def _segment(args) -> int:
+    rec = read_recording(args.recording)
     res = segment_trial(rec.emg, k=args.k, lam=args.lam, scale=not args.no_scale, mode=args.mode,
                        trace_term=True if args.authors_objective else None)
     names = PHASE_LAYOUTS[args.layout]

@@ -426,7 +426,8 @@ def test_saved_file_contents(tiny, tmp_path):
     with zipfile.ZipFile(save_model(tiny, tmp_path / "b.skops", compress=False)) as z:
         assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_STORED}
     payload = raw_payload(out)
-    assert payload["format"] == "graspfusion.emg-model" and payload["format_version"] == 1
+    assert payload["format"] == "graspfusion.emg-model" and payload["format_version"] == 2
+    assert payload["checksum"] == clf.model_checksum(payload)
     meta = payload["metadata"]
     assert meta["phase_names"] == list(PHASES) and meta["versions"] == clf.package_versions()
     assert meta["forest_params"] == asdict(TINY) and meta["config"] == CFG.to_dict()
@@ -463,7 +464,14 @@ def saved(tiny, tmp_path_factory):
 
 
 def rewrite(tmp_path, payload, name="bad.skops"):
+    """``payload`` written as a model file, its checksum made to match where it can be computed, so
+    that the field checks themselves are what refuses it (tests/test_stored_files.py: the checksum)."""
     path = tmp_path / name
+    if isinstance(payload, dict) and "checksum" in payload:
+        try:
+            payload = {**payload, "checksum": clf.model_checksum(payload)}
+        except (AttributeError, KeyError, TypeError, ValueError):
+            pass
     sio.dump(payload, path)
     return path
 
@@ -480,9 +488,9 @@ def test_load_refuses_wrong_format_fields(saved, tmp_path):
     refused(rewrite(tmp_path, {**good, "format": "something-else"}),
             "field 'format': not a graspfusion EMG model (found 'something-else')")
     refused(rewrite(tmp_path, [1, 2]), "field 'format': not a graspfusion EMG model (found 'list')")
-    for version in (2, "1", None, 1.0):
+    for version in (3, "1", None, 1.0):
         p = rewrite(tmp_path, {**good, "format_version": version})
-        refused(p, f"field 'format_version': {version!r}; this code reads up to 1")
+        refused(p, f"field 'format_version': {version!r}; this code reads up to 2")
     load_model(rewrite(tmp_path, {**good, "format_version": 0}))  # older versions are read
     for meta in ([1], None):
         refused(rewrite(tmp_path, {**good, "metadata": meta}), "field 'metadata' is missing or not a mapping")

@@ -519,3 +519,26 @@ def test_fuzz_foreign_files(recording_file, session_file, trial_file, frame_set_
     path = folder / f"foreign{Path(source).suffix if source else '.npz'}"
     path.write_bytes(blob)
     expect_clean(f"foreign file as {name}", lambda: load(path), (error,), path, may_load=False)
+
+
+@given(data=st.data())
+def test_fuzz_model_file_fields(model_file, folder, data):
+    """The payload's metadata damaged (at any depth) and written back with skops, its checksum
+    recomputed or not: the metadata checks (or the checksum) must catch it."""
+    import skops.io as sio
+
+    from intent.emg.classifier import ModelFileError, load_model, model_checksum
+
+    model, good, X = model_file
+    payload = sio.load(good, trusted=sorted(sio.get_untrusted_types(file=good)))
+    payload["metadata"] = data.draw(damaged_json(payload["metadata"]))
+    if data.draw(st.booleans()):
+        payload["mvc_max"] = data.draw(st.sampled_from([None, np.ones(3), np.full(2, np.nan), np.zeros(2), "x"]))
+    if data.draw(st.booleans()):
+        try:
+            payload["checksum"] = model_checksum(payload)
+        except (TypeError, ValueError):
+            pass
+    path = folder / "model_fields.skops"
+    sio.dump(payload, path)
+    expect_clean("model file fields", lambda: load_model(path, fs=1000.0, channels=2), (ModelFileError,), path)

@@ -215,3 +215,30 @@ def test_gaze_files_that_are_not_utf8_or_hold_huge_numbers(tmp_path):
     (tmp_path / "info.player.json").write_text('{"start_time_synced_s": 1' + "0" * 400 + ', "start_time_system_s": 1}')
     with pytest.raises(GazeFormatError, match=r"info\.player\.json: field 'start_time_synced_s': must be a finite"):
         read_info(tmp_path / "info.player.json")  # was an OverflowError
+
+
+# --- EMG model files -------------------------------------------------------------------------------
+
+def test_model_files_carry_a_checksum_and_version_1_files_still_read(tmp_path):
+    import skops.io as sio
+
+    from intent.emg.classifier import ForestParams, ModelFileError, load_model, save_model, train_emg_model
+    from intent.emg.config import EmgConfig
+
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((90, 6))
+    model = train_emg_model(X, rng.integers(0, 4, 90), rng.choice([2, 6], 90), EmgConfig.generic(2, fs=1000.0),
+                            params=ForestParams(n_estimators=2, max_depth=3), seed=1)
+    path = save_model(model, tmp_path / "m.skops")
+    payload = sio.load(path, trusted=sorted(sio.get_untrusted_types(file=path)))
+    assert payload["format_version"] == 2 and len(payload["checksum"]) == 64
+    np.testing.assert_array_equal(load_model(path).gesture_proba(X), model.gesture_proba(X))
+    tree = payload["gesture"].estimators_[0].tree_
+    tree.threshold[0] += 1.0  # one split moved: the zip CRCs are fine, the checksum is not
+    sio.dump(payload, tmp_path / "moved.skops")
+    with pytest.raises(ModelFileError, match=r"moved\.skops: field 'checksum': missing or does not match"):
+        load_model(tmp_path / "moved.skops")
+    v1 = {**payload, "format_version": 1}
+    del v1["checksum"]
+    sio.dump(v1, tmp_path / "v1.skops")
+    assert load_model(tmp_path / "v1.skops").config.n_channels == 2

@@ -42,7 +42,7 @@ GESTURE_TRAIN_PHASES: Tuple[str, ...] = ("rest", "reach", "grasp")
 PHASE_TRAIN_PHASES: Tuple[str, ...] = PHASES
 
 MODEL_FORMAT = "graspfusion.emg-model"
-MODEL_FORMAT_VERSION = 1
+MODEL_FORMAT_VERSION = 2  # 2: adds ``checksum`` (version 1 files are read, unverified)
 #: The only types a model file may contain beyond skops' defaults.
 _TRUSTED_TYPES = frozenset({"sklearn.tree._tree.Tree"})
 
@@ -74,6 +74,16 @@ class ForestParams:
     min_samples_split: int = 2
     max_depth: Optional[int] = None
     min_samples_leaf: int = 1
+
+    def __post_init__(self) -> None:
+        # checked here, not by scikit-learn at fit time: after minutes of feature extraction
+        for name, low in (("n_estimators", 1), ("min_samples_split", 2), ("max_depth", 1), ("min_samples_leaf", 1)):
+            v = getattr(self, name)
+            if v is None and name == "max_depth":
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}{' or None' if name == 'max_depth' else ''}, "
+                                 f"got {v!r}")
 
     def build(self, random_state: int) -> ExtraTreesClassifier:
         return ExtraTreesClassifier(
@@ -338,9 +348,34 @@ def save_model(model: EmgModel, path: Union[str, Path], *, compress: bool = True
         "gesture": model.gesture,
         "phase": model.phase,
     }
+    payload["checksum"] = model_checksum(payload)
     with atomic_path(path, suffix=".skops") as tmp:
         sio.dump(payload, tmp, compression=zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED)
     return Path(path)
+
+
+def model_checksum(payload: Mapping[str, Any]) -> str:
+    """SHA-256 over a model file's payload: its metadata (sorted JSON), ``mvc_max`` and, per forest,
+    the classes, the feature count and every tree's node and value arrays (what predictions use)."""
+    import hashlib
+    import json
+
+    h = hashlib.sha256()
+    h.update(json.dumps({k: payload.get(k) for k in ("format", "format_version", "metadata")}, sort_keys=True,
+                        default=repr).encode())
+    mvc = payload.get("mvc_max")
+    h.update(b"none" if mvc is None else np.ascontiguousarray(mvc, dtype=np.float64).tobytes())
+    for name in ("gesture", "phase"):
+        forest = payload[name]
+        h.update(f"|{name}|{forest.n_features_in_}|{len(forest.estimators_)}|".encode())
+        h.update(np.ascontiguousarray(forest.classes_).tobytes())
+        for est in forest.estimators_:
+            state = est.tree_.__getstate__()
+            nodes = state["nodes"]
+            for f in nodes.dtype.names:  # field by field: the struct's padding bytes are uninitialised memory
+                h.update(np.ascontiguousarray(nodes[f]).tobytes())
+            h.update(np.ascontiguousarray(state["values"]).tobytes())
+    return h.hexdigest()
 
 
 def _field(meta: Mapping[str, Any], name: str, path: Path, kind: Any = None) -> Any:
@@ -422,6 +457,15 @@ def load_model(
                 f"{path}: field '{name}': forest takes {forest.n_features_in_} features, layout has {config.n_features}"
             )
         forests[name] = forest
+    # after the structural checks (they name what is wrong with a foreign file), before anything is used
+    if version >= 2:
+        try:
+            intact = payload.get("checksum") == model_checksum(payload)
+        except (AttributeError, KeyError, TypeError, ValueError, IndexError):  # a forest that is not one
+            intact = False
+        if not intact:
+            raise ModelFileError(f"{path}: field 'checksum': missing or does not match the contents: the file was "
+                                 "changed or damaged")
     saved_versions = meta.get("versions", {})
     here = package_versions()
     if isinstance(saved_versions, dict) and saved_versions.get("scikit-learn") not in (None, here["scikit-learn"]):
@@ -432,7 +476,7 @@ def load_model(
         )
     try:
         params = ForestParams(**_field(meta, "forest_params", path, dict))
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise ModelFileError(f"{path}: field 'metadata.forest_params': {exc}") from None
     info = dict(meta.get("info") or {})
     info["path"] = str(path)

@@ -41,7 +41,6 @@ stopped import leaves nothing that looks complete.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import re
 import shutil
@@ -54,7 +53,7 @@ import numpy as np
 
 from intent.taxonomy import N_CLASSES, PHASES, label_id
 
-from intent.fileio import atomic_path, file_sha256
+from intent.fileio import atomic_path, file_sha256, write_json
 from intent.npzfile import checksum, read_npz
 from .config import generic_channel_names
 
@@ -498,7 +497,13 @@ def import_text_recordings(src_dir: PathLike, out_dir: PathLike, spec: ImportSpe
     src_dir, out_dir = Path(src_dir), Path(out_dir)
     if not src_dir.is_dir():
         raise RecordingError(f"{src_dir}: not a folder")
-    sources = sorted({p for pat in spec.patterns for p in src_dir.rglob(pat) if p.is_file()})
+    sources = set()
+    for pat in spec.patterns:
+        try:
+            sources |= {p for p in src_dir.rglob(pat) if p.is_file()}
+        except (ValueError, NotImplementedError) as exc:  # "", an absolute pattern
+            raise RecordingError(f"file pattern {pat!r}: {exc}; give patterns relative to {src_dir}") from None
+    sources = sorted(sources)
     skipped: List[Path] = []
     targets: Dict[Path, str] = {}
     repetitions: Dict[Tuple[str, str, int], int] = {}
@@ -530,8 +535,7 @@ def import_text_recordings(src_dir: PathLike, out_dir: PathLike, spec: ImportSpe
                       for rel in targets],
             "skipped": [str(p) for p in skipped],
         }
-        with atomic_path(out_dir / IMPORT_MANIFEST, suffix=".json") as tmp:
-            Path(tmp).write_text(json.dumps(manifest, indent=1))
+        write_json(out_dir / IMPORT_MANIFEST, manifest, checksum=True)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return written, skipped

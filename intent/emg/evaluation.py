@@ -71,6 +71,8 @@ class EvalSettings:
             object.__setattr__(self, "split_folders", names)
         if self.truth not in TRUTHS:
             raise ValueError(f"truth must be one of {TRUTHS}, got {self.truth!r}")
+        if not (np.isfinite(self.lam) and self.lam >= 0):  # GGS would refuse it, but only after reading the data
+            raise ValueError(f"lambda must be finite and >= 0, got {self.lam}")
         layout_breakpoints(self.layout)  # validates the name
 
     def to_dict(self) -> Dict[str, Any]:
