@@ -98,10 +98,11 @@ def write_json(path: PathLike, obj: Any, checksum: bool = False) -> Path:
 
 def json_checksum(obj: Dict[str, Any]) -> str:
     """SHA-256 of a JSON object's canonical text (sorted keys, compact) without its ``checksum``;
-    computed on the value as it reads back (keys as strings), so writer and reader agree."""
+    computed on the value as it reads back (keys as strings), so writer and reader agree.  NaN is
+    allowed here (ROS bag metadata may hold it); :func:`write_json` itself writes strict JSON."""
     import hashlib
 
-    body = json.loads(json.dumps({k: v for k, v in obj.items() if k != "checksum"}, allow_nan=False))
+    body = json.loads(json.dumps({k: v for k, v in obj.items() if k != "checksum"}))
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 

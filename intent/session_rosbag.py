@@ -97,12 +97,17 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 
 import numpy as np
 
+from intent.fileio import json_checksum
+from intent.npzfile import checksum
 from intent.sessions import EVENT_KINDS, MvcRecording, Session, SessionError, Trial
 
 PathLike = Union[str, Path]
 
 BAG_FORMAT = "graspfusion-session-bag"
-BAG_FORMAT_VERSION = 1
+#: 2: the metadata carries ``checksum`` (its own, ``intent.fileio.json_checksum``) and
+#: ``stream_checksums`` (each stream's values; stamps are checked for order, not summed: they come
+#: back within 100 ns, not bit for bit); version 1 bags are read unverified
+BAG_FORMAT_VERSION = 2
 #: rosbag2 metadata version written (8: ROS 2 Jazzy's; rosbags writes 8 or 9)
 ROSBAG2_VERSION = 8
 DEFAULT_BUFFER_SAMPLES = 50
@@ -395,6 +400,8 @@ def write_bag(session: Session, path: PathLike, version: int = 2, buffer_samples
         meta.update(has_mvc=False, mvc=[], mvc_dtype=None)
     if names["frames"] is None:
         meta["has_frames"] = False
+    meta["stream_checksums"] = {k: v for k, v in stream_checksums(s).items() if names[k] is not None}
+    meta["checksum"] = json_checksum(meta)
     text = json.dumps(meta, sort_keys=True)
     first = min((p[0] for p in plan), default=offset)
     add("meta", first, lambda: T[STRING](data=text))
@@ -605,7 +612,7 @@ def read_bag(path: PathLike, topics: Optional[Mapping[str, Optional[str]]] = Non
     field_topics = {"emg": "emg", "fs": "emg", "channels": "emg", "gaze": "gaze", "event": "events",
                     "frame": "frames", "mvc": "mvc", "meta_json": "meta" if meta is not None else "events"}
     try:
-        return Session(
+        session = Session(
             subject=subject, session=session_id, emg=emg, emg_t=emg_t, fs=fs, channels=tuple(channels),
             gaze_xy=gaze_xy, gaze_confidence=gaze_c, gaze_t=gaze_t, event_t=event_t, event_kind=event_kind,
             event_trial=event_trial, trials=trials, mvc_emg=mvc_emg, mvc=mvc, emg_phase=emg_phase,
@@ -624,6 +631,8 @@ def read_bag(path: PathLike, topics: Optional[Mapping[str, Optional[str]]] = Non
         if key is None or names.get(key) is None:
             raise
         raise _err(src, names[key], rest.lstrip(": "), field_name) from None
+    _verify_streams(src, names, meta, session)
+    return session
 
 
 def _cast(a: np.ndarray, dtype: Optional[str]) -> np.ndarray:
@@ -647,7 +656,38 @@ def _read_meta(src: str, topic: Optional[str], msgs: List[Any]) -> Optional[Dict
     version = meta.get("format_version")
     if not isinstance(version, int) or version > BAG_FORMAT_VERSION:
         raise _err(src, topic, f"format_version {version!r}; this code reads up to {BAG_FORMAT_VERSION}", "data")
+    if version >= 2:
+        try:
+            intact = meta.get("checksum") == json_checksum(meta) and isinstance(meta.get("stream_checksums"), dict)
+        except ValueError:
+            intact = False
+        if not intact:
+            raise _err(src, topic, "checksum missing or does not match the metadata: the bag was changed or damaged",
+                       "checksum")
     return meta
+
+
+def stream_checksums(s: Session) -> Dict[str, str]:
+    """SHA-256 of each stream's values as a session holds them (what ``read_bag`` compares)."""
+    out = {"emg": checksum({"emg": s.emg}),
+           "gaze": checksum({"xy": s.gaze_xy, "confidence": s.gaze_confidence}),
+           "events": checksum({"kind": np.frombuffer("\n".join(map(str, s.event_kind)).encode(), np.uint8),
+                               "trial": np.asarray(s.event_trial, np.int64)})}
+    if s.mvc_emg is not None:
+        out["mvc"] = checksum({"mvc_emg": s.mvc_emg})
+    if s.frame_t is not None:
+        out["frames"] = checksum({"data": s.frame_data, "offsets": np.asarray(s.frame_offsets, np.int64)})
+    return out
+
+
+def _verify_streams(src: str, names: Dict[str, Optional[str]], meta: Optional[Dict[str, Any]], session: Session) -> None:
+    if meta is None or meta.get("format_version", 1) < 2:
+        return
+    want = meta["stream_checksums"]
+    for key, got in stream_checksums(session).items():
+        if names.get(key) is not None and key in want and want[key] != got:
+            raise _err(src, names[key], f"the {key} values do not match the metadata's stream_checksums: the bag "
+                       "was changed or damaged", "stream_checksums")
 
 
 def _check_count(src: str, topic: Optional[str], what: str, have: int, meta: Dict[str, Any], key: str) -> None:

@@ -52,7 +52,9 @@ metadata -- ids, EMG fs / channels / unit / dtype, trials table, MVC bounds, ``i
 per-sample ground-truth phase (``emg_phase``, run-length coded) and every stream's id, name and
 sample count -- is JSON in the file header: ``<info><version>1.0</version>
 <graspfusion_session>{json}</graspfusion_session></info>`` (``format``
-``"graspfusion-session-xdf"``, ``format_version`` 1), so an exported session reads back equal.
+``"graspfusion-session-xdf"``, ``format_version`` 2), so an exported session reads back equal;
+``session_checksum`` (the session file's checksum of the session as written) lets the reader refuse
+a file whose streams were changed or damaged since (version 1 files, without it, are read as they are).
 
 Reading (``read_xdf``)
 ----------------------
@@ -131,12 +133,15 @@ from urllib.parse import quote, unquote
 import numpy as np
 
 from intent.fileio import atomic_path
+from intent.npzfile import checksum
 from intent.sessions import EVENT_KINDS, MvcRecording, Session, SessionError, Trial
 
 PathLike = Union[str, Path]
 
 XDF_FORMAT = "graspfusion-session-xdf"
-XDF_FORMAT_VERSION = 1
+#: 2: the metadata carries ``session_checksum`` (``intent.npzfile.checksum`` of the session's
+#: arrays, what ``read_xdf`` gives back bit for bit); version 1 files are read unverified
+XDF_FORMAT_VERSION = 2
 EMG_STREAM = "graspfusion_emg"
 GAZE_STREAM = "pupil_capture"
 MARKER_STREAM = "graspfusion_markers"
@@ -317,6 +322,7 @@ def _streams_of(session: Session) -> List[_Stream]:
 def _file_header(session: Session, streams: Sequence[_Stream]) -> bytes:
     meta = {
         "format": XDF_FORMAT, "format_version": XDF_FORMAT_VERSION, "session": session.meta(),
+        "session_checksum": checksum(session.arrays()),
         "emg_dtype": session.emg.dtype.str, "emg_phase": _phase_runs(session.emg_phase),
         "streams": {role: {"id": s.sid, "name": s.name, "samples": len(s.t)}
                     for role, s in zip(_roles(streams), streams)},
@@ -989,7 +995,7 @@ def read_xdf(path: PathLike, mapping: Union[None, PathLike, Mapping[str, Any]] =
             **repairs,
         }}
     try:
-        return Session(
+        out = Session(
             subject=subject, session=session_id, emg=emg, emg_t=emg_s.t.copy(), fs=fs, channels=tuple(channels),
             gaze_xy=gaze_xy, gaze_confidence=gaze_c, gaze_t=gaze_t, event_t=ev_t,
             event_kind=np.array([p[0] for p in parsed], dtype=np.str_), event_trial=ev_trial, trials=trials,
@@ -998,6 +1004,10 @@ def read_xdf(path: PathLike, mapping: Union[None, PathLike, Mapping[str, Any]] =
         )
     except TypeError as exc:
         raise SessionError(f"{src}: field 'graspfusion_session': malformed trial or MVC entry: {exc}") from None
+    if meta.get("format_version", 1) >= 2 and meta.get("session_checksum") != checksum(out.arrays()):
+        raise SessionError(f"{src}: field 'graspfusion_session': session_checksum missing or does not match the "
+                           "streams: the file was changed or damaged")
+    return out
 
 
 def _metadata(header: Any, src: str) -> Dict[str, Any]:
@@ -1009,8 +1019,9 @@ def _metadata(header: Any, src: str) -> Dict[str, Any]:
         meta = json.loads(text)
         if not isinstance(meta, dict) or meta.get("format") != XDF_FORMAT:
             raise ValueError(f"format is not {XDF_FORMAT!r}")
-        if int(meta.get("format_version", 0)) > XDF_FORMAT_VERSION:
-            raise ValueError(f"format_version {meta['format_version']}; this code reads up to {XDF_FORMAT_VERSION}")
+        version = meta.get("format_version", 1)
+        if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= XDF_FORMAT_VERSION:
+            raise ValueError(f"format_version {version!r}; this code reads 1..{XDF_FORMAT_VERSION}")
         if not isinstance(meta.get("session"), dict) or not isinstance(meta.get("streams"), dict):
             raise ValueError("no session or streams entry")
     except (ValueError, TypeError) as exc:

@@ -242,3 +242,43 @@ def test_model_files_carry_a_checksum_and_version_1_files_still_read(tmp_path):
     del v1["checksum"]
     sio.dump(v1, tmp_path / "v1.skops")
     assert load_model(tmp_path / "v1.skops").config.n_channels == 2
+
+
+# --- XDF files: format 2 carries the session's checksum --------------------------------------------
+
+def test_xdf_sample_changed_in_place_is_refused(tmp_path):
+    pytest.importorskip("pyxdf")
+    from intent.session_xdf import read_xdf, write_xdf
+    from intent.sessions import SessionError
+    from test_fuzz_files import small_session
+
+    s = small_session()
+    path = write_xdf(s, tmp_path / "s.xdf")
+    assert checksum(read_xdf(path).arrays()) == checksum(s.arrays())
+    raw = path.read_bytes()
+    value = np.float64(77.0).tobytes()  # one EMG sample; XDF itself has no checksum: this read back silently
+    assert raw.count(value) == 1
+    (tmp_path / "changed.xdf").write_bytes(raw.replace(value, np.float64(78.0).tobytes()))
+    with pytest.raises(SessionError, match=r"changed\.xdf: field 'graspfusion_session': session_checksum"):
+        read_xdf(tmp_path / "changed.xdf")
+
+
+# --- ROS bags: format 2 carries checksums of its metadata and of each stream's values ---------------
+
+def test_bag_values_changed_in_place_are_refused(tmp_path):
+    pytest.importorskip("rosbags")
+    from intent.session_rosbag import read_bag, write_bag
+    from intent.sessions import SessionError
+    from test_fuzz_files import small_session
+
+    path = write_bag(small_session(), tmp_path / "s.bag", version=1)
+    raw = path.read_bytes()
+    value = np.float64(77.0).tobytes()  # one EMG sample: before version 2 this read back silently
+    assert raw.count(value) == 1
+    (tmp_path / "emg.bag").write_bytes(raw.replace(value, np.float64(78.0).tobytes()))
+    with pytest.raises(SessionError, match=r"emg\.bag: topic '/emg'.*stream_checksums"):
+        read_bag(tmp_path / "emg.bag")
+    assert raw.count(b'"subject": "p7"') == 1  # the metadata's JSON, changed to other valid JSON
+    (tmp_path / "meta.bag").write_bytes(raw.replace(b'"subject": "p7"', b'"subject": "p8"'))
+    with pytest.raises(SessionError, match=r"meta\.bag: topic '/session/meta'.*checksum"):
+        read_bag(tmp_path / "meta.bag")
