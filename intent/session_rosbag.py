@@ -340,9 +340,12 @@ def write_bag(session: Session, path: PathLike, version: int = 2, buffer_samples
     plan: List[Tuple[int, int, str, Callable[[], Any]]] = []
     order = {k: i for i, k in enumerate(DEFAULT_TOPICS)}
 
-    def add(key: str, ns: int, make: Callable[[], Any]) -> None:
+    stamps: Dict[str, List[int]] = {}
+
+    def add(key: str, ns: int, make: Callable[[], Any]) -> None:  # ns: the bag time and the header stamp
         if names[key] is not None:
             plan.append((int(ns), order[key], key, make))
+            stamps.setdefault(key, []).append(int(ns))
 
     channels = list(s.channels)
     emg = np.ascontiguousarray(s.emg, dtype=np.float64)
@@ -401,6 +404,7 @@ def write_bag(session: Session, path: PathLike, version: int = 2, buffer_samples
     if names["frames"] is None:
         meta["has_frames"] = False
     meta["stream_checksums"] = {k: v for k, v in stream_checksums(s).items() if names[k] is not None}
+    meta["stamp_checksums"] = {k: _stamp_checksum(v) for k, v in stamps.items()}
     meta["checksum"] = json_checksum(meta)
     text = json.dumps(meta, sort_keys=True)
     first = min((p[0] for p in plan), default=offset)
@@ -631,7 +635,8 @@ def read_bag(path: PathLike, topics: Optional[Mapping[str, Optional[str]]] = Non
         if key is None or names.get(key) is None:
             raise
         raise _err(src, names[key], rest.lstrip(": "), field_name) from None
-    _verify_streams(src, names, meta, session)
+    _verify_streams(src, names, meta, session, {k: [stamp_ns(m) for m in msgs] for k, msgs in (
+        ("emg", emg_msgs), ("mvc", mvc_msgs), ("gaze", gaze_msgs), ("events", event_msgs), ("frames", frame_msgs))})
     return session
 
 
@@ -656,7 +661,7 @@ def _read_meta(src: str, topic: Optional[str], msgs: List[Any]) -> Optional[Dict
     version = meta.get("format_version")
     if not isinstance(version, int) or version > BAG_FORMAT_VERSION:
         raise _err(src, topic, f"format_version {version!r}; this code reads up to {BAG_FORMAT_VERSION}", "data")
-    if version >= 2:
+    if version >= 2 or "checksum" in meta:  # a checksum is always verified, whatever the version
         try:
             intact = meta.get("checksum") == json_checksum(meta) and isinstance(meta.get("stream_checksums"), dict)
         except ValueError:
@@ -680,14 +685,25 @@ def stream_checksums(s: Session) -> Dict[str, str]:
     return out
 
 
-def _verify_streams(src: str, names: Dict[str, Optional[str]], meta: Optional[Dict[str, Any]], session: Session) -> None:
-    if meta is None or meta.get("format_version", 1) < 2:
-        return
+def _stamp_checksum(ns: List[int]) -> str:
+    return checksum({"ns": np.sort(np.asarray(ns, dtype=np.int64))})
+
+
+def _verify_streams(src: str, names: Dict[str, Optional[str]], meta: Optional[Dict[str, Any]], session: Session,
+                    stamps: Dict[str, List[int]]) -> None:
+    """Each stream's values and header stamps (exact integers in the bag) against the metadata's."""
+    if meta is None or not isinstance(meta.get("stream_checksums"), dict):
+        return  # version 1: none (a version 2 bag without them is refused by _read_meta)
     want = meta["stream_checksums"]
     for key, got in stream_checksums(session).items():
         if names.get(key) is not None and key in want and want[key] != got:
             raise _err(src, names[key], f"the {key} values do not match the metadata's stream_checksums: the bag "
                        "was changed or damaged", "stream_checksums")
+    want = meta.get("stamp_checksums") if isinstance(meta.get("stamp_checksums"), dict) else {}
+    for key, ns in stamps.items():
+        if names.get(key) is not None and key in want and want[key] != _stamp_checksum(ns):
+            raise _err(src, names[key], f"the {key} header stamps do not match the metadata's stamp_checksums: the "
+                       "bag was changed or damaged", "header.stamp")
 
 
 def _check_count(src: str, topic: Optional[str], what: str, have: int, meta: Dict[str, Any], key: str) -> None:

@@ -1004,7 +1004,7 @@ def read_xdf(path: PathLike, mapping: Union[None, PathLike, Mapping[str, Any]] =
         )
     except TypeError as exc:
         raise SessionError(f"{src}: field 'graspfusion_session': malformed trial or MVC entry: {exc}") from None
-    if meta.get("format_version", 1) >= 2 and meta.get("session_checksum") != checksum(out.arrays()):
+    if (meta.get("format_version", 1) >= 2 or "session_checksum" in meta) and meta.get("session_checksum") != checksum(out.arrays()):
         raise SessionError(f"{src}: field 'graspfusion_session': session_checksum missing or does not match the "
                            "streams: the file was changed or damaged")
     return out

@@ -92,6 +92,11 @@ def test_recordings_carry_a_checksum_and_version_1_files_still_read(tmp_path):
     v1["format_version"] = np.int64(1)
     np.savez(tmp_path / "v1.npz", **v1)
     assert read_recording(tmp_path / "v1.npz").trial == 1
+    # a checksum is verified whatever the version says (the fuzz suite: deleting format_version
+    # from a version 2 file made it read as version 1, unverified)
+    np.savez(tmp_path / "nover.npz", **{k: v for k, v in arrays.items() if k != "format_version"})
+    with pytest.raises(RecordingError, match=r"nover\.npz: field 'checksum': does not match"):
+        read_recording(tmp_path / "nover.npz")
     np.savez(tmp_path / "v9.npz", **{**arrays, "format_version": np.int64(9)})
     with pytest.raises(RecordingError, match=r"v9\.npz: field 'format_version': 9; this code reads 1\.\.2"):
         read_recording(tmp_path / "v9.npz")
@@ -282,3 +287,22 @@ def test_bag_values_changed_in_place_are_refused(tmp_path):
     (tmp_path / "meta.bag").write_bytes(raw.replace(b'"subject": "p7"', b'"subject": "p8"'))
     with pytest.raises(SessionError, match=r"meta\.bag: topic '/session/meta'.*checksum"):
         read_bag(tmp_path / "meta.bag")
+
+
+def test_bag_stamp_moved_in_place_is_refused(tmp_path):
+    """A header stamp moved by 1 ns, order kept: found by the fuzz suite loading silently (an MCAP
+    bag); the stamps' checksum catches it."""
+    import struct
+
+    pytest.importorskip("rosbags")
+    from intent.session_rosbag import read_bag, write_bag
+    from intent.sessions import SessionError
+    from test_fuzz_files import small_session
+
+    path = write_bag(small_session(), tmp_path / "s.bag", version=1)
+    raw = path.read_bytes()
+    stamp = struct.pack("<II", 10, 100_000_000)  # 10.1 s: the second gaze sample and the reach event
+    assert raw.count(stamp) >= 2
+    (tmp_path / "moved.bag").write_bytes(raw.replace(stamp, struct.pack("<II", 10, 100_000_001)))
+    with pytest.raises(SessionError, match=r"moved\.bag: topic '/(gaze|events)'.*stamp"):
+        read_bag(tmp_path / "moved.bag")

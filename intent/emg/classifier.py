@@ -458,7 +458,7 @@ def load_model(
             )
         forests[name] = forest
     # after the structural checks (they name what is wrong with a foreign file), before anything is used
-    if version >= 2:
+    if version >= 2 or "checksum" in payload:  # a checksum is always verified, whatever the version
         try:
             intact = payload.get("checksum") == model_checksum(payload)
         except (AttributeError, KeyError, TypeError, ValueError, IndexError):  # a forest that is not one

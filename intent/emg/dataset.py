@@ -236,7 +236,7 @@ def read_recording(path: PathLike) -> Recording:
     missing = [f for f in REQUIRED_FIELDS if f not in values]
     if missing:
         raise _fail(str(path), missing[0], f"missing (required fields: {', '.join(REQUIRED_FIELDS)})")
-    if _version(path, values) >= 2:
+    if _version(path, values) >= 2 or "checksum" in values:  # a checksum is always verified, whatever the version
         if "checksum" not in values:
             raise _fail(str(path), "checksum", "missing (format_version 2 files carry one)")
         if values["checksum"].shape != () or str(values["checksum"]) != checksum(values):

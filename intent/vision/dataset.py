@@ -204,7 +204,7 @@ class FrameSet:
             if name not in arrays:
                 raise FrameSetError(f"{src}: field '{name}': missing (not a frame set?)")
         version = _version(src, arrays)
-        if version >= 2:
+        if version >= 2 or "checksum" in arrays:  # a checksum is always verified, whatever the version
             if "checksum" not in arrays:
                 raise FrameSetError(f"{src}: field 'checksum': missing (a version {version} file has one)")
             if str(arrays["checksum"]) != checksum(arrays):

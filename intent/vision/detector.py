@@ -341,7 +341,7 @@ class Detector:
         version = ck.get("version")
         if not isinstance(version, int) or version > CHECKPOINT_VERSION or version < 1:
             raise fail("version", f"unsupported version {version!r} (this code reads 1..{CHECKPOINT_VERSION})")
-        if version >= 2:
+        if version >= 2 or "sha256" in ck:  # a checksum is always verified, whatever the version
             try:
                 intact = ck.get("sha256") == checkpoint_sha256(ck)
             except (TypeError, ValueError, AttributeError, RuntimeError):
