@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Dict, Iterator, Union
+from typing import Any, Dict, Iterator, Optional, Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -107,11 +107,12 @@ def json_checksum(obj: Dict[str, Any]) -> str:
 
 
 def read_json(path: PathLike, error: type = ValueError, *, fmt: Any = None, version: Any = None,
-              checked: bool = False) -> Dict[str, Any]:
+              checked: Optional[bool] = False) -> Dict[str, Any]:
     """A JSON object from ``path``, or ``error`` naming the file (and field): unreadable, not
     UTF-8, not JSON, not an object; with ``fmt`` / ``version``, a ``"format"`` / ``"format_version"``
     other than those (``version`` is the highest one read); with ``checked``, a missing or wrong
-    ``"checksum"`` (see :func:`write_json`)."""
+    ``"checksum"`` (see :func:`write_json`); ``checked=None``: a wrong one (files from before
+    checksums have none)."""
     src = str(path)
     try:
         obj = json.loads(Path(path).read_bytes().decode("utf-8"))
@@ -127,7 +128,7 @@ def read_json(path: PathLike, error: type = ValueError, *, fmt: Any = None, vers
         v = obj.get("format_version")
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= version:
             raise error(f"{src}: field 'format_version': {v!r}; this code reads 1..{version}")
-    if checked:
+    if checked or (checked is None and "checksum" in obj):
         try:
             intact = obj.get("checksum") == json_checksum(obj)
         except ValueError:  # NaN / inf from a non-standard writer

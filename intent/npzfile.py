@@ -94,7 +94,6 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, archive_size: int,
 
 def _read_member_unchecked(zf: zipfile.ZipFile, info: zipfile.ZipInfo, archive_size: int) -> np.ndarray:
     fmt = np.lib.format
-    fail = _Bad
     with zf.open(info) as f:
         version = fmt.read_magic(f)
         if version == (1, 0):
@@ -102,22 +101,22 @@ def _read_member_unchecked(zf: zipfile.ZipFile, info: zipfile.ZipInfo, archive_s
         elif version == (2, 0):
             shape, fortran, dtype = fmt.read_array_header_2_0(f)
         else:
-            raise fail(f".npy format version {version} is not one numpy writes for these files")
+            raise _Bad(f".npy format version {version} is not one numpy writes for these files")
         if dtype.hasobject:
-            raise fail(f"holds Python objects ({dtype}); they would need unpickling, which is never done")
+            raise _Bad(f"holds Python objects ({dtype}); they would need unpickling, which is never done")
         count = math.prod(shape)
         nbytes = count * dtype.itemsize
         limit = min(info.file_size, max(info.compress_size, 0) * _MAX_DEFLATE_RATIO + 4096)
         if info.compress_size > archive_size or nbytes > limit:
-            raise fail(f"declares {nbytes} bytes of data (shape {shape}, {dtype}) but the member holds at most "
+            raise _Bad(f"declares {nbytes} bytes of data (shape {shape}, {dtype}) but the member holds at most "
                        f"{min(info.file_size, limit)}: truncated or damaged file")
         flat = np.empty(count, dtype=dtype)
         if nbytes:
             got = f.readinto(flat.view(np.uint8))
             if got != nbytes:
-                raise fail(f"{got} of {nbytes} bytes of data: truncated or damaged file")
+                raise _Bad(f"{got} of {nbytes} bytes of data: truncated or damaged file")
         if f.read(1):
-            raise fail("more bytes than its header declares: damaged file")
+            raise _Bad("more bytes than its header declares: damaged file")
     return flat.reshape(shape, order="F" if fortran else "C")
 
 

@@ -21,7 +21,6 @@ Timings are wall-clock; run on an idle machine.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -51,6 +50,17 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    paper_report = None
+    if args.paper_report:  # read first: a bad path must not fail after minutes of measuring
+        from intent.fileio import read_json
+
+        try:
+            paper_report = read_json(args.paper_report, ValueError, checked=None)
+            paper_report["timing"]["stages_s"]["total_s"], paper_report["config"]["workers"]
+        except (ValueError, KeyError, TypeError) as exc:
+            why = exc if isinstance(exc, ValueError) else "not a protocol report.json (timing.stages_s.total_s, config.workers)"
+            print(f"bench_loop: error: --paper-report: {why}", file=sys.stderr)
+            return 2
     all_cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     vector = None
     if not args.no_env:
@@ -78,8 +88,8 @@ def main(argv=None) -> int:
     ref = res["reference_policies_ms_per_step"]
     est = loop_bench.paper_estimate(res["loop_ms_per_step"], ref["oracle_label"], ref["ground_truth_timing"])
     res["paper_preset"] = {"estimate": est}
-    if args.paper_report:
-        rep = json.loads(open(args.paper_report).read())
+    if paper_report is not None:
+        rep = paper_report
         res["paper_preset"]["measured_total_min"] = rep["timing"]["stages_s"]["total_s"] / 60.0
         res["paper_preset"]["measured_workers"] = rep["config"]["workers"]
     paper_min = res["paper_preset"].get("measured_total_min", est["wall_min_closed_loop_estimate"])

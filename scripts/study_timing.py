@@ -180,18 +180,23 @@ def open_time(t, p, i_close, t_close, th, k, after):
 
 
 def controller(args) -> int:
-    import json
-
     from envs import protocol_run as pr
     from envs.decoders import DecoderSettings, _fit, annotate, fold_of
     from intent.emg.evaluation import trial_folds
     from intent.emg.features import window_features
 
-    tol = json.loads(Path(args.tolerance).read_text())
-    cx = [-2000] + tol["close_ms"] + [450, 2000]
-    cy = [0.0] + tol["close_success"] + [0.0, 0.0]
-    ox = [-2000] + tol["open_ms"] + [2000]
-    oy = [0.0] + tol["open_success"] + [0.0]
+    from intent.fileio import read_json
+
+    try:
+        tol = read_json(args.tolerance, ValueError)
+        cx = [-2000] + list(tol["close_ms"]) + [450, 2000]
+        cy = [0.0] + list(tol["close_success"]) + [0.0, 0.0]
+        ox = [-2000] + list(tol["open_ms"]) + [2000]
+        oy = [0.0] + list(tol["open_success"]) + [0.0]
+    except (ValueError, KeyError, TypeError) as exc:
+        why = exc if isinstance(exc, ValueError) else "not the tolerance study's JSON (close_ms, close_success, open_ms, ...)"
+        print(f"study_timing: error: --tolerance: {why}", file=sys.stderr)
+        return 2
     cfg = pr.RunConfig(preset=args.preset, out=args.out, workers=1).resolved()
     paths, info = pr.prepare_decoders(cfg, {})
     st = DecoderSettings(seed=cfg.seed)

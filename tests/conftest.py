@@ -21,7 +21,9 @@ def pytest_terminal_summary(terminalreporter):
     from fuzz_support import COUNTS
 
     if COUNTS:
-        total = sum(COUNTS.values())
-        errors = sum(v for k, v in COUNTS.items() if k.endswith(":clean error"))
-        terminalreporter.write_line(f"fuzz: {total} malformed-input cases ({errors} clean errors, "
-                                    f"{total - errors} loaded unchanged or valid)")
+        by_outcome = {}
+        for key, n in COUNTS.items():
+            outcome = key.rsplit(":", 1)[1]
+            by_outcome[outcome] = by_outcome.get(outcome, 0) + n
+        terminalreporter.write_line(f"fuzz: {sum(COUNTS.values())} malformed-input cases (" + ", ".join(
+            f"{n} {k}" for k, n in sorted(by_outcome.items())) + "); no crash, hang or silent use")

@@ -58,3 +58,15 @@ def test_run_protocol_damaged_detector_and_out_file(inputs, monkeypatch):
                   monkeypatch, patches)
     assert "garbage.bin: not a readable detector checkpoint" in line
     assert "garbage.bin" in _error("run_protocol", argv + ["--out", str(inputs / "garbage.bin")], monkeypatch, patches)
+
+
+def test_config_files_of_the_bench_and_study_scripts_are_read_first(inputs, monkeypatch):
+    # both read their JSON only after minutes of work, and a bad one ended in a traceback
+    patches = {"envs.loop_bench.measure": _reached, "envs.protocol_run.prepare_decoders": _reached}
+    for path in (inputs / "missing.json", inputs / "garbage.bin", inputs / "mapping.json"):
+        line = _error("bench_loop", ["--paper-report", str(path), "--json", str(inputs / "out" / "b.json")],
+                      monkeypatch, patches)
+        assert "--paper-report" in line and (path.name in line or "not a protocol report" in line)
+        line = _error("study_timing", ["controller", "--tolerance", str(path), "--json", str(inputs / "out" / "t.json")],
+                      monkeypatch, patches)
+        assert "--tolerance" in line and (path.name in line or "not the tolerance study" in line)

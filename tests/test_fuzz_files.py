@@ -6,9 +6,7 @@ clean outcome is; hypothesis profiles are in tests/conftest.py (HYPOTHESIS_PROFI
 
 from __future__ import annotations
 
-import io
 import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +15,7 @@ import torch
 from hypothesis import given, strategies as st
 
 from fuzz_support import (
+    COUNTS, no_hang,
     damaged_bytes, damaged_fields, damaged_json, equal_arrays, expect_clean, read_arrays, write_arrays,
 )
 from intent.emg.dataset import Recording, RecordingError, read_info, read_recording, write_recording
@@ -542,3 +541,54 @@ def test_fuzz_model_file_fields(model_file, folder, data):
     path = folder / "model_fields.skops"
     sio.dump(payload, path)
     expect_clean("model file fields", lambda: load_model(path, fs=1000.0, channels=2), (ModelFileError,), path)
+
+
+# --- caches: the training-data manifest, model keys, calibration files ----------------------------
+
+@given(data=st.data())
+def test_fuzz_cache_files(recording_file, folder, data):
+    """A damaged cache file is never used: the manifest and calibration loaders return None (the
+    caller regenerates), a damaged model key makes ``cached_model`` train again; none raises."""
+    from envs.decoders import cached_model
+    from envs.emg_recordings import MANIFEST, load_manifest, write_manifest
+    from envs.protocol_run import CALIBRATION_FORMAT, CALIBRATION_VERSION, load_calibration
+    from intent.fileio import write_json
+
+    root = folder / "cache_emg"
+    (root / "s0").mkdir(parents=True, exist_ok=True)
+    (root / "s0" / "r.npz").write_bytes(recording_file.read_bytes())
+    good = write_manifest(root, {"format": "graspfusion synthetic EMG data set", "key": {"seed": 1}}, ["s0/r.npz"])
+    cal = folder / "cal.json"
+    want = {"seed": 1}
+    write_json(cal, {"format": CALIBRATION_FORMAT, "format_version": CALIBRATION_VERSION, "key": want,
+                     "reliability": {"emg": 1.0}, "reach_s": 0.7}, checksum=True)
+    target = data.draw(st.sampled_from(["manifest", "recording", "calibration", "model key"]))
+    if target == "recording":
+        path = root / "s0" / "r.npz"
+    else:
+        path = {"manifest": root / MANIFEST, "calibration": cal, "model key": folder / "m.skops.key.json"}[target]
+        if target == "model key":
+            path.write_text(json.dumps({**want, "checksum": "0" * 64}))
+    original = path.read_bytes()
+    if data.draw(st.booleans()) and target != "recording":
+        path.write_text(json.dumps(data.draw(damaged_json(json.loads(original)))))
+    else:
+        path.write_bytes(data.draw(damaged_bytes(original)))
+    changed = path.read_bytes() != original
+    with no_hang():
+        if target in ("manifest", "recording"):
+            got = load_manifest(root)
+            assert got is None or (got == good and not changed), f"{target}: a damaged cache was used"
+        elif target == "calibration":
+            got = load_calibration(cal, want)
+            assert got is None or not changed or got == {"reliability": {"emg": 1.0}, "reach_s": 0.7}
+        else:
+            (folder / "m.skops").write_bytes(b"not used")
+            made = []
+            with pytest.raises(Retrained):
+                cached_model(folder / "m.skops", want, lambda: made.append(1) or (_ for _ in ()).throw(Retrained()))
+    COUNTS[f"cache {target}:handled"] += 1
+
+
+class Retrained(Exception):
+    """cached_model called make(): it did not use the damaged cache."""
