@@ -571,3 +571,46 @@ def test_load_refuses_unexpected_types_and_damaged_members(saved, tmp_path):
             data = src.read(item)
             dst.writestr(item, b"garbage" if item.filename.endswith(".npy") else data)
     refused(damaged, "cannot be read as a skops file: ")
+
+
+def test_forest_params_refuse_settings_scikit_learn_would_refuse_at_fit_time():
+    ForestParams(n_estimators=1, min_samples_split=2, max_depth=1, min_samples_leaf=1)  # the smallest allowed
+    ForestParams(max_depth=None, n_estimators=np.int64(3))
+    for bad in (dict(n_estimators=0), dict(min_samples_split=1), dict(max_depth=0), dict(min_samples_leaf=0),
+                dict(n_estimators=2.0), dict(max_depth=True), dict(min_samples_leaf="1")):
+        with pytest.raises(ValueError, match=f"{next(iter(bad))} must be an integer >= "):
+            ForestParams(**bad)
+
+
+def test_model_checksum_covers_what_predictions_use(saved):
+    _, good = saved
+    ref = clf.model_checksum(good)
+    assert ref == good["checksum"] and clf.model_checksum({**good, "checksum": "x"}) == ref
+    g = good["gesture"]
+    tree = g.estimators_[0].tree_
+    state = tree.__getstate__()
+    changes = [
+        {**good, "format_version": 1}, {**good, "metadata": {**good["metadata"], "fs": 1.0}},
+        {**good, "mvc_max": good["mvc_max"] * 2}, {**good, "mvc_max": None},
+    ]
+    for payload in changes:
+        assert clf.model_checksum(payload) != ref
+    for name in ("feature", "threshold", "left_child", "n_node_samples"):  # each node field, and the values
+        before = state["nodes"][name][0]
+        state["nodes"][name][0] = before + 1
+        tree.__setstate__(state)
+        assert clf.model_checksum(good) != ref, name
+        state["nodes"][name][0] = before
+        tree.__setstate__(state)
+    assert clf.model_checksum(good) == ref
+    before = state["values"][0, 0, 0]
+    state["values"][0, 0, 0] = before + 1.0
+    tree.__setstate__(state)
+    assert clf.model_checksum(good) != ref
+    state["values"][0, 0, 0] = before
+    tree.__setstate__(state)
+    classes = g.classes_.copy()
+    g.classes_ = classes[::-1].copy()
+    assert clf.model_checksum(good) != ref
+    g.classes_ = classes
+    assert clf.model_checksum(good) == ref

@@ -14,7 +14,8 @@ round-off without its fixed per-call overhead.
 
 Models are saved with skops (never pickle) together with the metadata a decoder needs to refuse
 data it was not trained for: feature layout, sampling rate, channel names, window and step,
-preprocessing parameters, the subject's MVC reference, and package versions.
+preprocessing parameters, the subject's MVC reference, and package versions; format version 2
+adds a checksum over metadata, MVC reference and every tree (``model_checksum``).
 """
 
 from __future__ import annotations
@@ -474,8 +475,9 @@ def load_model(
             f"{here['scikit-learn']}; predictions may differ slightly",
             stacklevel=2,
         )
+    forest_fields = _field(meta, "forest_params", path, dict)
     try:
-        params = ForestParams(**_field(meta, "forest_params", path, dict))
+        params = ForestParams(**forest_fields)
     except (TypeError, ValueError) as exc:
         raise ModelFileError(f"{path}: field 'metadata.forest_params': {exc}") from None
     info = dict(meta.get("info") or {})

@@ -13,7 +13,8 @@ learned object sizes in pixels).  The size is padded to a multiple of 16 inside 
 
 Checkpoints are dicts of tensors and plain values, saved with ``torch.save`` and loaded with
 ``torch.load(weights_only=True)``; they carry ``format``, ``version``, the architecture, the input
-size and the label list, so a foreign, corrupt or incompatible file is refused by name.
+size, the label list and (version 2) ``sha256`` over all of it and the tensors, so a foreign, corrupt,
+changed or incompatible file is refused by name.
 """
 
 from __future__ import annotations
