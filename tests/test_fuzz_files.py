@@ -468,30 +468,30 @@ def test_fuzz_ros1_bag_bytes(bag_file, folder, data):
     expect_clean("ros1 bag bytes", lambda: read_bag(path), (SessionError,), path, same=_same_session(want))
 
 
-@pytest.fixture(scope="module")
-def mcap_file(folder):
+@pytest.fixture(scope="module", params=["mcap", "sqlite3"])
+def ros2_bag(folder, request):
     pytest.importorskip("rosbags")
     from intent.session_rosbag import write_bag
 
     s = small_session()
-    out = write_bag(s, folder / "session_valid_mcap", version=2, storage="mcap")
-    return s, out, next(Path(out).glob("*.mcap"))
+    out = write_bag(s, folder / f"session_valid_{request.param}", version=2, storage=request.param)
+    return s, out, next(p for p in Path(out).iterdir() if p.suffix in (".mcap", ".db3"))
 
 
 @given(data=st.data())
-def test_fuzz_ros2_mcap_bag_bytes(mcap_file, folder, data):
+def test_fuzz_ros2_bag_bytes(ros2_bag, folder, data):
     import shutil
 
     from intent.session_rosbag import read_bag
 
-    s, good, member = mcap_file
+    s, good, member = ros2_bag
     bag = folder / "bag2_bytes"
     shutil.rmtree(bag, ignore_errors=True)
     shutil.copytree(good, bag)
     target = bag / member.name
     target.write_bytes(data.draw(damaged_bytes(member.read_bytes())))
     want = read_bag(good)
-    expect_clean("ros2 mcap bag bytes", lambda: read_bag(bag), (SessionError,), bag, same=_same_session(want))
+    expect_clean(f"ros2 {member.suffix} bag bytes", lambda: read_bag(bag), (SessionError,), bag, same=_same_session(want))
 
 
 # --- foreign files: every loader given another loader's file, or noise ---------------------------------
