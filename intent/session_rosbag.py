@@ -510,6 +510,15 @@ def read_bag(path: PathLike, topics: Optional[Mapping[str, Optional[str]]] = Non
         try:
             for c, t, data in reader.messages(connections=conns):
                 raw[by_topic[c.topic]].append((t, bytes(data)))
+            # the bag's own index (ROS 1 connection counts, rosbag2 metadata.yaml) against what was
+            # read: a damaged bag can lose messages silently, its metadata message among them (then
+            # it would read as a rig's bag, on another clock)
+            for c in conns:
+                declared = getattr(c, "msgcount", None)
+                got = len(raw[by_topic[c.topic]])
+                if isinstance(declared, int) and declared != got:
+                    raise _err(src, c.topic, f"its index declares {declared} messages, {got} were read: truncated "
+                               "or damaged bag")
         except SessionError:
             raise
         except Exception as exc:

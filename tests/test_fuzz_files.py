@@ -511,10 +511,10 @@ def test_fuzz_foreign_files(recording_file, session_file, trial_file, frame_set_
                ("trial result", lambda p: load_trial(p, "RUNKEY"), TrialFileError),
                ("frame set", FrameSet.load, FrameSetError), ("model", load_model, ModelFileError),
                ("detector", Detector.load, DetectorError)]
-    name, load, error = data.draw(st.sampled_from(loaders))
-    if source is not None and Path(source).read_bytes() == blob and files.index(source) == [n for n, *_ in
-                                                                                           loaders].index(name):
-        return  # its own file
+    k = data.draw(st.integers(0, len(loaders) - 1))
+    name, load, error = loaders[k]
+    if source is not None and files.index(source) == k:
+        return  # its own kind of file (files and loaders are in the same order)
     path = folder / f"foreign{Path(source).suffix if source else '.npz'}"
     path.write_bytes(blob)
     expect_clean(f"foreign file as {name}", lambda: load(path), (error,), path, may_load=False)
@@ -574,14 +574,13 @@ def test_fuzz_cache_files(recording_file, folder, data):
         path.write_text(json.dumps(data.draw(damaged_json(json.loads(original)))))
     else:
         path.write_bytes(data.draw(damaged_bytes(original)))
-    changed = path.read_bytes() != original
     with no_hang():
         if target in ("manifest", "recording"):
             got = load_manifest(root)
-            assert got is None or (got == good and not changed), f"{target}: a damaged cache was used"
+            assert got is None or got == good, f"{target}: a damaged cache was used"  # (equal: whitespace only)
         elif target == "calibration":
             got = load_calibration(cal, want)
-            assert got is None or not changed or got == {"reliability": {"emg": 1.0}, "reach_s": 0.7}
+            assert got is None or got == {"reliability": {"emg": 1.0}, "reach_s": 0.7}
         else:
             (folder / "m.skops").write_bytes(b"not used")
             made = []

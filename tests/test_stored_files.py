@@ -306,3 +306,27 @@ def test_bag_stamp_moved_in_place_is_refused(tmp_path):
     (tmp_path / "moved.bag").write_bytes(raw.replace(stamp, struct.pack("<II", 10, 100_000_001)))
     with pytest.raises(SessionError, match=r"moved\.bag: topic '/(gaze|events)'.*stamp"):
         read_bag(tmp_path / "moved.bag")
+
+
+def test_bag_that_lost_messages_against_its_index_is_refused(tmp_path):
+    """Found by the long fuzz profile: a damaged .db3 that lost its metadata message read as a rig's
+    bag (no metadata: times shifted to another clock, trials from cues) without a word."""
+    import shutil
+    import sqlite3
+
+    pytest.importorskip("rosbags")
+    from intent.session_rosbag import read_bag, write_bag
+    from intent.sessions import SessionError
+    from test_fuzz_files import small_session
+
+    good = write_bag(small_session(), tmp_path / "good", version=2, storage="sqlite3")
+    for topic in ("/session/meta", "/gaze"):
+        bag = tmp_path / f"lost{topic.replace('/', '_')}"
+        shutil.copytree(good, bag)
+        db = next(bag.glob("*.db3"))
+        with sqlite3.connect(db) as con:
+            con.execute("DELETE FROM messages WHERE id = (SELECT MIN(m.id) FROM messages m JOIN topics t "
+                        "ON m.topic_id = t.id WHERE t.name = ?)", (topic,))
+        con.close()
+        with pytest.raises(SessionError, match=rf"{bag.name}: topic '{topic}': its index declares \d+ messages"):
+            read_bag(bag)
