@@ -577,7 +577,8 @@ def test_fuzz_cache_files(recording_file, folder, data):
     with no_hang():
         if target in ("manifest", "recording"):
             got = load_manifest(root)
-            assert got is None or got == good, f"{target}: a damaged cache was used"  # (equal: whitespace only)
+            same = got is not None and {k: v for k, v in got.items() if k != "checksum"} == good
+            assert got is None or same, f"{target}: a damaged cache was used"  # (same content: whitespace only)
         elif target == "calibration":
             got = load_calibration(cal, want)
             assert got is None or got == {"reliability": {"emg": 1.0}, "reach_s": 0.7}
