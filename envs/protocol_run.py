@@ -42,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
@@ -176,6 +177,16 @@ class RunConfig:
             raise ValueError(f"--vision-every must be >= 1, got {self.vision_every}")
         if self.selection not in SELECTIONS:
             raise ValueError(f"--selection must be one of {sorted(SELECTIONS)}, got {self.selection!r}")
+        if not (math.isfinite(self.grip_wait_s) and self.grip_wait_s >= 0):
+            raise ValueError(f"--grip-wait must be a finite number of seconds >= 0, got {self.grip_wait_s}")
+        if self.examples < 0:
+            raise ValueError(f"--examples must be >= 0, got {self.examples}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        from sim.emg import PRESETS as EMG_PRESETS
+
+        if self.emg_preset not in EMG_PRESETS:
+            raise ValueError(f"--emg-preset: unknown preset {self.emg_preset!r}; presets are {', '.join(EMG_PRESETS)}")
         detector = str(self.detector or DEFAULT_DETECTOR)
         artifacts = check_artifacts(self.artifacts)
         return dataclasses.replace(self, subjects=subjects, objects=tuple(objects), sessions=sessions, fusion=fusion,
@@ -564,37 +575,49 @@ class TrialFileError(ValueError):
 
 def load_trial(path: Path, run_key: Optional[str] = None) -> Dict[str, Any]:
     """A stored trial result; raises :class:`TrialFileError` naming the file and the problem."""
-    import zipfile
+    from intent.npzfile import read_npz
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise TrialFileError(f"{path}: not a readable trial result ({type(e).__name__}: {e})") from None
-    if "header" not in data or "sha256" not in data:
-        raise TrialFileError(f"{path}: field 'header': missing (not a graspfusion closed-loop trial file)")
+    data = read_npz(path, TrialFileError)
+
+    def fail(field: str, msg: str) -> TrialFileError:
+        return TrialFileError(f"{path}: field '{field}': {msg}")
+
+    for name in ("header", "sha256"):
+        if name not in data:
+            raise fail(name, "missing (not a graspfusion closed-loop trial file)")
+        if data[name].shape != () or data[name].dtype.kind != "U":
+            raise fail(name, f"must be a string, got {data[name].dtype} {data[name].shape}")
     text = str(data.pop("header"))
     stored = str(data.pop("sha256"))
     try:
         header = json.loads(text)
     except ValueError:
-        raise TrialFileError(f"{path}: field 'header': not JSON") from None
+        raise fail("header", "not JSON") from None
+    if not isinstance(header, dict):
+        raise fail("header", f"must be a JSON object, got {type(header).__name__}")
     if header.get("format") != TRIAL_FORMAT:
-        raise TrialFileError(f"{path}: field 'format': {header.get('format')!r}, expected {TRIAL_FORMAT!r}")
+        raise fail("format", f"{header.get('format')!r}, expected {TRIAL_FORMAT!r}")
     if header.get("version") != TRIAL_FORMAT_VERSION:
-        raise TrialFileError(f"{path}: field 'version': {header.get('version')!r}, this code reads {TRIAL_FORMAT_VERSION}")
+        raise fail("version", f"{header.get('version')!r}, this code reads {TRIAL_FORMAT_VERSION}")
     digest = hashlib.sha256(text.encode())
     for k in sorted(data):
         digest.update(k.encode())
         digest.update(np.ascontiguousarray(data[k]).tobytes())
     if digest.hexdigest() != stored:
-        raise TrialFileError(f"{path}: field 'sha256': checksum mismatch (the file is damaged)")
+        raise fail("sha256", "checksum mismatch (the file is damaged)")
     if run_key is not None and header.get("run_key") != run_key:
-        raise TrialFileError(f"{path}: field 'run_key': made by another configuration or code version")
+        raise fail("run_key", "made by another configuration or code version")
+    if not isinstance(header.get("trial"), dict):
+        raise fail("header", "entry 'trial' missing or not an object")
+    if not isinstance(header.get("policies"), dict) or not all(isinstance(m, dict) for m in header["policies"].values()):
+        raise fail("header", "entry 'policies' missing or not an object of objects")
     policies = {}
     for v, meta in header["policies"].items():
         pre = f"{v}/log/"
         log = {k[len(pre):]: a for k, a in data.items() if k.startswith(pre)}
+        for name in ("truth_phase", "truth_column", "step_latency_ms"):
+            if f"{v}/{name}" not in data:
+                raise fail(f"{v}/{name}", "missing")
         policies[v] = {**meta, "log": log, "truth_phase": data[f"{v}/truth_phase"],
                        "truth_column": data[f"{v}/truth_column"], "step_latency_ms": data[f"{v}/step_latency_ms"]}
     return {"trial": header["trial"], "policies": policies}
@@ -688,14 +711,10 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
     for s in cfg.subject_indices():
         path = cache / "calibration" / f"s{s}.json"
         want = json.loads(json.dumps({**key_base, "subject": s}))
-        if path.is_file():
-            try:
-                stored = json.loads(path.read_text())
-                if stored.get("key") == want:
-                    out[s] = {"reliability": stored["reliability"], "reach_s": stored["reach_s"]}
-                    continue
-            except (OSError, ValueError):
-                pass
+        stored = load_calibration(path, want)
+        if stored is not None:
+            out[s] = stored
+            continue
         todo.append((s, path, want))
     if todo:
         jobs = []
@@ -732,9 +751,32 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
             rel = fit_reliability(cat["emg"], cat["vision"], cat["missing"], cat["truth"])
             out[s] = {"reliability": rel.to_dict(), "reach_s": reach_s[s]}
             path, want = fold_info[s]
-            write_json(path, json_safe({"key": want, **out[s]}))
+            write_json(path, json_safe({"format": CALIBRATION_FORMAT, "format_version": CALIBRATION_VERSION,
+                                        "key": want, **out[s]}), checksum=True)
     timing["calibration_s"] = time.perf_counter() - t0
     return out
+
+
+CALIBRATION_FORMAT = "graspfusion.calibration"
+CALIBRATION_VERSION = 1
+
+
+def load_calibration(path: Path, want: Dict[str, Any]) -> Optional[Dict[str, Any]]:
+    """A subject's cached calibration (reliability exponents, median reach duration) when the file
+    is intact (format, version, checksum) and was made for ``want``; else None: recalibrate."""
+    from intent.fileio import read_json
+
+    if not path.is_file():
+        return None
+    try:
+        stored = read_json(path, ValueError, fmt=CALIBRATION_FORMAT, version=CALIBRATION_VERSION, checked=True)
+    except ValueError:
+        return None
+    reach = stored.get("reach_s")
+    if (stored.get("key") != want or not isinstance(stored.get("reliability"), dict) or isinstance(reach, bool)
+            or not isinstance(reach, (int, float)) or not math.isfinite(reach) or reach <= 0):
+        return None
+    return {"reliability": stored["reliability"], "reach_s": reach}
 
 
 def _initargs(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dict[str, Any]]) -> tuple:
@@ -785,10 +827,13 @@ def run_protocol(cfg: RunConfig) -> Dict[str, Any]:
     """Run every stage and write the report; returns the report dictionary."""
     from envs import report as rep
 
+    from intent.vision.detector import Detector
+
     cfg = cfg.resolved()
     if not Path(cfg.detector).is_file():
         raise FileNotFoundError(f"{cfg.detector}: detector checkpoint not found; train one with `make vision` "
                                 f"(scripts/train_vision.py) or pass --detector PATH")
+    Detector.load(cfg.detector)  # a damaged or foreign checkpoint fails now, not in the workers minutes later
     t_start = time.perf_counter()
     timing: Dict[str, float] = {}
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
