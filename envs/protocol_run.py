@@ -74,7 +74,7 @@ _RESULT_SOURCES = ("envs/closed_loop.py", "envs/policy.py", "envs/controller.py"
                    "envs/protocol_run.py", "intent/fusion.py", "intent/emg/stream.py", "intent/emg/classifier.py",
                    "intent/emg/features.py", "intent/emg/preprocess.py", "intent/vision/evidence.py",
                    "intent/vision/detector.py", "sim/trial.py", "sim/hand.py", "sim/scene.py", "sim/render.py",
-                   "sim/gaze.py", "sim/emg.py", "sim/emg_model.py", "sim/motion.py", "sim/protocol.py",
+                   "sim/gaze.py", "sim/emg.py", "sim/emg_model.py", "sim/emg_units.py", "sim/motion.py", "sim/protocol.py",
                    "assets/mjcf/objects.json", "assets/mjcf/preshapes.json", "assets/mjcf/hand.xml")
 
 

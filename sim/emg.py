@@ -42,16 +42,26 @@ from sim import protocol
 from sim.emg_model import (MUSCLE_TABLE, MUSCLES, N_MUSCLES, Electrode, ObjectProps, SubjectPhysiology,
                            armband_montage, draw_variation, mvc_activation, object_gain, ou_process,
                            pickup_matrix, targeted_montage, trial_activation)
+from sim.emg_units import (FATIGUE_CV_DROP, FATIGUE_DRIVE_RISE, MAX_EXCITATION, MotorUnitPool, UnitSignal, draw_pool,
+                           spike_trains, unit_geometry)
 from sim.protocol import rng_for
 
 # Sub-stream tags of rng_for(seed, "emg", TAG, ...): what each random draw is for.
 TAG_SUBJECT, TAG_SESSION, TAG_OBJECT, TAG_TRIAL, TAG_STREAM, TAG_MVC = 0, 1, 2, 3, 4, 5
+TAG_POOL, TAG_SPIKES, TAG_MVC_SPIKES = 6, 7, 8  # the motor-unit model's own draws (model="motor_units")
 
 BLOCK_SECONDS = 0.32  # internal generation block (500 samples at 1562.5 Hz)
 MIN_FS, MAX_FS = 200.0, 20000.0
 ACQ_BAND = (10.0, 500.0)  # Hz, amplifier band (upper edge clipped to 0.45 fs)
 MONTAGES = ("auto", "targeted", "armband")
 BAD_CHANNEL_MODES = ("dead", "noisy")
+#: ``noise``: band-shaped Gaussian noise under each muscle's envelope, mixed by the crosstalk
+#: matrix (this module's doc); ``motor_units``: sums of motor-unit action potentials seen through
+#: a volume conductor (``sim.emg_units``).  Everything after the muscles (amplifier, mains,
+#: artefacts, streaming) is shared.
+MODELS = ("noise", "motor_units")
+RATE_GRID_S = 0.005  # time step of the motor units' rate integration
+SPIKE_LEAD_S = 0.05  # spikes are drawn from this long before a recording starts (no start transient)
 
 
 # --- configuration ------------------------------------------------------------------------------
@@ -70,6 +80,7 @@ class EmgSynthConfig:
     n_channels: int = 12
     fs: float = 1562.5
     montage: str = "auto"
+    model: str = "noise"  # "noise" or "motor_units" (MODELS)
     muscles: Optional[Tuple[str, ...]] = None
     # recording chain
     mains_hz: float = 60.0  # 50 or 60 (the paper's lab is in the USA); 0 turns mains off
@@ -124,6 +135,8 @@ class EmgSynthConfig:
         object.__setattr__(self, "fs", float(fs))
         if self.montage not in MONTAGES:
             raise fail("montage", f"must be one of {MONTAGES}, got {self.montage!r}")
+        if self.model not in MODELS:
+            raise fail("model", f"must be one of {MODELS}, got {self.model!r}")
         if self.muscles is not None:
             muscles = tuple(str(m) for m in self.muscles)
             unknown = [m for m in muscles if m not in MUSCLES]
@@ -234,7 +247,7 @@ class EmgSynthConfig:
 #: of people.  ``paper`` pins the same values explicitly (the calibration target of later
 #: issues: change ``default`` if you must, never ``paper``).
 _PAPER: Dict[str, Any] = dict(
-    n_channels=12, fs=1562.5, montage="auto", muscles=None,
+    n_channels=12, fs=1562.5, montage="auto", model="noise", muscles=None,
     mains_hz=60.0, mains_uv=4.0, noise_floor_uv=1.5, dc_offset_uv=200.0, crosstalk_cm=2.0, electrode_sd_cm=0.5,
     synergy_sd=0.35, object_sd=0.15, trial_sd=0.16, grip_trial_sd=0.32, trial_sd_spread=0.25, effort_sd=0.15,
     fluctuation_sd=0.10, fluctuation_tau_s=0.25, timing_jitter_s=0.03, emd_s=(0.04, 0.08),
@@ -251,6 +264,12 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     "dead_channel": dict(bad_channel=1.0, bad_channel_mode="dead"),
     "noisy_channel": dict(bad_channel=1.0, bad_channel_mode="noisy"),
     "artifacts": dict(electrode_shift_cm=1.0, fatigue=0.7, motion_artifact=0.7, impedance_drift=0.7),
+    # the same recordings from motor units (sim.emg_units); combine with any other preset's
+    # fields by overriding: EmgSynthConfig.preset("fatigue", model="motor_units")
+    "motor_units": dict(model="motor_units"),
+    "motor_units_clean": dict(model="motor_units", mains_uv=0.0, mains_hz=0.0, noise_floor_uv=0.2, dc_offset_uv=0.0),
+    "motor_units_artifacts": dict(model="motor_units", electrode_shift_cm=1.0, fatigue=0.7, motion_artifact=0.7,
+                                  impedance_drift=0.7),
 }
 
 
@@ -343,18 +362,23 @@ class SubjectEmg:
                             else int(bad))
         self._placed = tuple(e.moved(*self.phys.electrode_offsets[i]) for i, e in enumerate(self.electrodes))
         self._mixing: Dict[int, np.ndarray] = {}
+        self._session_placed: Dict[int, Tuple[Electrode, ...]] = {}
+        self._geometry: Dict[int, Tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._sos: Dict[Tuple[int, float], np.ndarray] = {}
         self.acq_sos = acquisition_sos(cfg.fs)
+        self.pool: Optional[MotorUnitPool] = None
+        if cfg.model == "motor_units":
+            self.pool = draw_pool(rng_for(self.seed, "emg", TAG_POOL, self.index), self.phys.mvc_uv)
 
     @property
     def channels(self) -> Tuple[str, ...]:
         return self.config.channels
 
-    def mixing(self, session_index: int) -> np.ndarray:
-        """``W`` (channels x muscles) for a session: electrodes where they were put on, moved by
-        the electrode-shift artefact from ``electrode_shift_session`` on."""
+    def placed_electrodes(self, session_index: int) -> Tuple[Electrode, ...]:
+        """Where the electrodes are in a session: where they were put on, moved by the
+        electrode-shift artefact from ``electrode_shift_session`` on."""
         s = int(session_index)
-        if s not in self._mixing:
+        if s not in self._session_placed:
             cfg = self.config
             placed = self._placed
             if cfg.electrode_shift_cm > 0 and s >= cfg.electrode_shift_session:
@@ -363,8 +387,35 @@ class SubjectEmg:
                 du, dv = cfg.electrode_shift_cm * math.cos(theta), cfg.electrode_shift_cm * math.sin(theta)
                 jitter = r.normal(0.0, 0.2 * cfg.electrode_shift_cm, size=(len(placed), 2))
                 placed = tuple(e.moved(du + j[0], dv + j[1]) for e, j in zip(placed, jitter))
-            self._mixing[s] = pickup_matrix(placed, cfg.crosstalk_cm)
+            self._session_placed[s] = placed
+        return self._session_placed[s]
+
+    def mixing(self, session_index: int) -> np.ndarray:
+        """``W`` (channels x muscles) of the noise model for a session's electrode placement."""
+        s = int(session_index)
+        if s not in self._mixing:
+            self._mixing[s] = pickup_matrix(self.placed_electrodes(s), self.config.crosstalk_cm)
         return self._mixing[s]
+
+    def unit_geometry(self, session_index: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What each electrode sees of each motor unit in a session (``sim.emg_units.unit_geometry``:
+        amplitude, spatial width, distance; ``(channels, units)``); motor-unit model only."""
+        if self.pool is None:
+            raise RuntimeError(f"the {self.config.model!r} model has no motor units")
+        s = int(session_index)
+        if s not in self._geometry:
+            self._geometry[s] = unit_geometry(self.pool, self.placed_electrodes(s))
+        return self._geometry[s]
+
+    def unit_signal(self, t_grid: np.ndarray, excitation: np.ndarray, rng: np.random.Generator,
+                    session_index: int, cv_scale: np.ndarray) -> UnitSignal:
+        """The motor units' signal for an excitation ``(len(t_grid), N_MUSCLES)`` on a uniform
+        grid starting at or before 0 s, with spikes drawn from ``rng``."""
+        pool = self.pool
+        top = excitation.max(axis=0)
+        units = np.flatnonzero(pool.threshold <= top[pool.muscle])
+        times, who = spike_trains(pool, t_grid, excitation, rng, units)
+        return UnitSignal(pool, self.unit_geometry(session_index), self.config.fs, cv_scale, times, who, units)
 
     def shaping_sos(self, muscle: int, scale: float = 1.0) -> np.ndarray:
         key = (muscle, round(float(scale), 4))
@@ -400,7 +451,11 @@ class SubjectEmg:
             m = MUSCLES.index(name)
             rng = rng_for(self.seed, "emg", TAG_MVC, self.index, m)
             act = mvc_activation(self.phys, m, cfg.fs, seconds, rng)
-            out.append((name, _render(self, act, rng, session_index=0, fatigue_scale=None, extras=None)))
+            if cfg.model == "motor_units":
+                spikes = rng_for(self.seed, "emg", TAG_MVC_SPIKES, self.index, m)
+                out.append((name, _render_units(self, act, rng, spikes)))
+            else:
+                out.append((name, _render(self, act, rng, session_index=0, fatigue_scale=None, extras=None)))
         return out
 
 
@@ -418,6 +473,30 @@ def _render(subj: SubjectEmg, act: np.ndarray, rng: np.random.Generator, session
     y = y + subj.floor_uv * rng.standard_normal(y.shape)
     y = signal.sosfilt(subj.acq_sos, y, axis=0)
     t = np.arange(n) / cfg.fs
+    y += _mains(cfg, subj.mains_uv, subj.mains_phase + rng.uniform(0, 2 * math.pi), t)
+    y += subj.dc_uv
+    return y * 1e-6
+
+
+def excitation_grid(t: np.ndarray, act: np.ndarray, end_s: float) -> Tuple[np.ndarray, np.ndarray]:
+    """The activation ``act`` (on times ``t``) resampled on the motor units' rate grid, from
+    ``SPIKE_LEAD_S`` before 0 to ``end_s`` (held constant outside ``t``)."""
+    n = int(math.ceil((end_s + SPIKE_LEAD_S) / RATE_GRID_S)) + 2
+    grid = -SPIKE_LEAD_S + RATE_GRID_S * np.arange(n)
+    return grid, np.stack([np.interp(grid, t, act[:, m]) for m in range(act.shape[1])], axis=1)
+
+
+def _render_units(subj: SubjectEmg, act: np.ndarray, rng: np.random.Generator,
+                  spikes: np.random.Generator) -> np.ndarray:
+    """Whole-recording synthesis from motor units (MVC tests): session 0, no artefacts."""
+    cfg = subj.config
+    n = len(act)
+    t = np.arange(n) / cfg.fs
+    grid, exc = excitation_grid(t, act, n / cfg.fs)
+    sig = subj.unit_signal(grid, np.clip(exc, 0.0, MAX_EXCITATION), spikes, 0, np.ones(N_MUSCLES))
+    y = sig.block(0, n)
+    y = y + subj.floor_uv * rng.standard_normal(y.shape)
+    y = signal.sosfilt(subj.acq_sos, y, axis=0)
     y += _mains(cfg, subj.mains_uv, subj.mains_phase + rng.uniform(0, 2 * math.pi), t)
     y += subj.dc_uv
     return y * 1e-6
@@ -489,10 +568,12 @@ class TrialEmgStream:
         B = cfg.block_samples
         self._n_blocks = -(-self.n_samples // B)
         n_pad = self._n_blocks * B
-        tp = np.arange(n_pad) / cfg.fs
-        self._act = np.empty((n_pad, N_MUSCLES))
-        for m in range(N_MUSCLES):
-            self._act[:, m] = np.interp(tp, t_m, act_m[:, m])
+        self._act = None
+        if cfg.model == "noise":
+            tp = np.arange(n_pad) / cfg.fs
+            self._act = np.empty((n_pad, N_MUSCLES))
+            for m in range(N_MUSCLES):
+                self._act[:, m] = np.interp(tp, t_m, act_m[:, m])
         # ground truth per EMG sample
         idx = np.minimum((t / dt).astype(np.int64), n_motion - 1)
         self.phase = np.asarray(motion.phase)[idx].astype(np.int16)
@@ -521,10 +602,21 @@ class TrialEmgStream:
             self._bad = subj.bad_channel
         # streaming state
         self._rng = rng_for(subj.seed, "emg", TAG_STREAM, *key)
-        self._src_sos = [subj.shaping_sos(m, self._spec_scale[m]) for m in range(N_MUSCLES)]
-        warm = self._rng.standard_normal((int(0.1 * cfg.fs), N_MUSCLES))
-        self._src_zi = [signal.sosfilt(sos, warm[:, m], zi=np.zeros((len(sos), 2)))[1]
-                        for m, sos in enumerate(self._src_sos)]
+        self._units: Optional[UnitSignal] = None
+        if cfg.model == "noise":
+            self._src_sos = [subj.shaping_sos(m, self._spec_scale[m]) for m in range(N_MUSCLES)]
+            warm = self._rng.standard_normal((int(0.1 * cfg.fs), N_MUSCLES))
+            self._src_zi = [signal.sosfilt(sos, warm[:, m], zi=np.zeros((len(sos), 2)))[1]
+                            for m, sos in enumerate(self._src_sos)]
+        else:
+            # fatigue: conduction slows (every action potential stretches in time) and the drive
+            # for the same force rises (sim.emg_units)
+            self.cv_scale = 1.0 - FATIGUE_CV_DROP * fat * w
+            drive = 1.0 + FATIGUE_DRIVE_RISE * fat * w
+            grid, exc = excitation_grid(t_m, act_m, n_pad / cfg.fs)
+            self._units = subj.unit_signal(grid, np.clip(exc * drive, 0.0, MAX_EXCITATION),
+                                           rng_for(subj.seed, "emg", TAG_SPIKES, *key), self.session_index,
+                                           self.cv_scale)
         self._acq_zi = np.zeros((len(subj.acq_sos), 2, C))
         self._block = 0
         self._buf = np.zeros((0, C))
@@ -533,6 +625,7 @@ class TrialEmgStream:
             "subject": subj.index, "session": self.session, "object_index": props.index, "trial": self.trial,
             "grasp": props.label, "session_time_s": self.session_time, "fatigue_level": self.fatigue_level,
             "emd_s": subj.phys.emd_s, "bad_channel": (cfg.channels[self._bad] if self._bad is not None else None),
+            "model": cfg.model,
         }
 
     # -- artefact waveforms ------------------------------------------------------------------
@@ -581,15 +674,20 @@ class TrialEmgStream:
         B = cfg.block_samples
         s0 = self._block * B
         g = self._rng
-        white = g.standard_normal((B, N_MUSCLES))
+        if self._units is None:
+            white = g.standard_normal((B, N_MUSCLES))
         floor = g.standard_normal((B, len(subj.electrodes)))
         bad_noise = g.standard_normal(B)
         bad_pops = g.random(B)
-        src = np.empty((B, N_MUSCLES))
-        for m, sos in enumerate(self._src_sos):
-            src[:, m], self._src_zi[m] = signal.sosfilt(sos, white[:, m], zi=self._src_zi[m])
-        x = src * (self._act[s0:s0 + B] * self._amp)
-        y = (x @ self._W.T) * self._gain + floor * self._floor
+        if self._units is None:
+            src = np.empty((B, N_MUSCLES))
+            for m, sos in enumerate(self._src_sos):
+                src[:, m], self._src_zi[m] = signal.sosfilt(sos, white[:, m], zi=self._src_zi[m])
+            x = src * (self._act[s0:s0 + B] * self._amp)
+            muscles = x @ self._W.T
+        else:
+            muscles = self._units.block(s0, B)
+        y = muscles * self._gain + floor * self._floor
         if self._low is not None:
             y = y + self._low[s0:s0 + B]
         y, self._acq_zi = signal.sosfilt(subj.acq_sos, y, axis=0, zi=self._acq_zi)
