@@ -49,6 +49,7 @@ from sim.protocol import rng_for
 # Sub-stream tags of rng_for(seed, "emg", TAG, ...): what each random draw is for.
 TAG_SUBJECT, TAG_SESSION, TAG_OBJECT, TAG_TRIAL, TAG_STREAM, TAG_MVC = 0, 1, 2, 3, 4, 5
 TAG_POOL, TAG_SPIKES, TAG_MVC_SPIKES = 6, 7, 8  # the motor-unit model's own draws (model="motor_units")
+TAG_CONTRACTION = 9  # SubjectEmg.contraction
 
 BLOCK_SECONDS = 0.32  # internal generation block (500 samples at 1562.5 Hz)
 MIN_FS, MAX_FS = 200.0, 20000.0
@@ -440,6 +441,26 @@ class SubjectEmg:
         session started at this trial's cue (drives fatigue and drift)."""
         return TrialEmgStream(self, motion, obj, session, trial, session_time, label)
 
+    def contraction(self, activation: Any, key: int = 0, fatigue_level: float = 0.0) -> np.ndarray:
+        """EMG (volts, ``(samples, channels)``) of any activation ``(samples, N_MUSCLES)`` given on
+        the sample grid (fractions of MVC): session-0 electrodes, no artefacts, the subject's
+        recording chain; ``key`` selects the random draws (same key, same numbers);
+        ``fatigue_level`` (0..1: the fatigue state, ``config.fatigue`` x ``fatigue_state``) acts as
+        in a trial.  For sweeps of contraction levels (``envs.emg_physiology``)."""
+        cfg = self.config
+        act = _check_activation(activation, cfg.fs)
+        if isinstance(key, bool) or not isinstance(key, (int, np.integer)) or key < 0:
+            raise ValueError(f"key must be a non-negative integer, got {key!r}")
+        if isinstance(fatigue_level, bool) or not isinstance(fatigue_level, (int, float, np.floating)) \
+                or not 0.0 <= fatigue_level <= 1.0:
+            raise ValueError(f"fatigue_level must be in [0, 1], got {fatigue_level!r}")
+        fat = float(fatigue_level)
+        rng = rng_for(self.seed, "emg", TAG_CONTRACTION, self.index, int(key), 0)
+        if cfg.model == "motor_units":
+            spikes = rng_for(self.seed, "emg", TAG_CONTRACTION, self.index, int(key), 1)
+            return _render_units(self, act, rng, spikes, fat)
+        return _render(self, act, rng, session_index=0, fatigue_level=fat)
+
     def mvc_recordings(self, seconds: float = 4.6) -> List[Tuple[str, np.ndarray]]:
         """The MVC test: one recording per muscle (isometric maximal contraction of that muscle,
         neighbours co-contracting), with the session-0 electrode placement and no artefacts.
@@ -455,20 +476,34 @@ class SubjectEmg:
                 spikes = rng_for(self.seed, "emg", TAG_MVC_SPIKES, self.index, m)
                 out.append((name, _render_units(self, act, rng, spikes)))
             else:
-                out.append((name, _render(self, act, rng, session_index=0, fatigue_scale=None, extras=None)))
+                out.append((name, _render(self, act, rng, session_index=0)))
         return out
 
 
+def _check_activation(act: Any, fs: float) -> np.ndarray:
+    a = np.asarray(act, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != N_MUSCLES or len(a) < 2:
+        raise ValueError(f"activation must be (samples >= 2, {N_MUSCLES} muscles), got shape {a.shape}")
+    if not np.all(np.isfinite(a)) or a.min() < 0.0 or a.max() > 1.0:
+        raise ValueError("activation must be finite fractions of MVC in [0, 1]")
+    return a
+
+
 def _render(subj: SubjectEmg, act: np.ndarray, rng: np.random.Generator, session_index: int,
-            fatigue_scale: Optional[np.ndarray], extras: Optional[np.ndarray]) -> np.ndarray:
-    """Whole-recording synthesis (MVC tests): the same chain as a trial without artefacts."""
+            fatigue_level: float = 0.0) -> np.ndarray:
+    """Whole-recording synthesis (MVC tests, contractions): the same chain as a trial without
+    artefacts; ``fatigue_level`` (0..1, a state) as in a trial."""
     cfg = subj.config
     n = len(act)
     src = np.empty((n, N_MUSCLES))
     white = rng.standard_normal((n + int(0.1 * cfg.fs), N_MUSCLES))
+    w = np.array([mu.fatigue_weight for mu in MUSCLE_TABLE])
+    spec = 1.0 - 0.20 * fatigue_level * w
     for m in range(N_MUSCLES):
-        src[:, m] = signal.sosfilt(subj.shaping_sos(m), white[:, m])[-n:]
-    x = src * (act * subj.phys.mvc_uv)
+        sos = subj.shaping_sos(m) if fatigue_level == 0.0 else subj.shaping_sos(m, spec[m])
+        src[:, m] = signal.sosfilt(sos, white[:, m])[-n:]
+    amp = subj.phys.mvc_uv if fatigue_level == 0.0 else subj.phys.mvc_uv * (1.0 + 0.30 * fatigue_level * w)
+    x = src * (act * amp)
     y = x @ subj.mixing(session_index).T
     y = y + subj.floor_uv * rng.standard_normal(y.shape)
     y = signal.sosfilt(subj.acq_sos, y, axis=0)
@@ -487,13 +522,16 @@ def excitation_grid(t: np.ndarray, act: np.ndarray, end_s: float) -> Tuple[np.nd
 
 
 def _render_units(subj: SubjectEmg, act: np.ndarray, rng: np.random.Generator,
-                  spikes: np.random.Generator) -> np.ndarray:
-    """Whole-recording synthesis from motor units (MVC tests): session 0, no artefacts."""
+                  spikes: np.random.Generator, fatigue_level: float = 0.0) -> np.ndarray:
+    """Whole-recording synthesis from motor units (MVC tests, contractions): session 0, no
+    artefacts; ``fatigue_level`` (0..1) as in a trial."""
     cfg = subj.config
     n = len(act)
     t = np.arange(n) / cfg.fs
+    w = np.array([mu.fatigue_weight for mu in MUSCLE_TABLE])
     grid, exc = excitation_grid(t, act, n / cfg.fs)
-    sig = subj.unit_signal(grid, np.clip(exc, 0.0, MAX_EXCITATION), spikes, 0, np.ones(N_MUSCLES))
+    exc = np.clip(exc * (1.0 + FATIGUE_DRIVE_RISE * fatigue_level * w), 0.0, MAX_EXCITATION)
+    sig = subj.unit_signal(grid, exc, spikes, 0, 1.0 - FATIGUE_CV_DROP * fatigue_level * w)
     y = sig.block(0, n)
     y = y + subj.floor_uv * rng.standard_normal(y.shape)
     y = signal.sosfilt(subj.acq_sos, y, axis=0)

@@ -5,19 +5,23 @@ Per muscle a pool of motor units (Fuglevand, Winter and Patla 1993, J Neurophysi
 * ``n`` units (hand 100, forearm 120-150, arm 200); recruitment thresholds spread
   exponentially (range 30) from ``limit / 30`` to ``limit`` of the maximal excitation, where the
   recruitment limit is 50 % for the small hand muscles (which grade force mostly by rate coding),
-  60 % for the forearm and 80 % for the arm muscles (De Luca and Hostage 2010 report full
-  recruitment around 50-60 % MVC in FDI and about 80 % in larger muscles);
+  60 % for the forearm and 80 % for the arm muscles (Kukulka and Clamann 1981, Brain Res 219:45:
+  recruitment complete near 50 % MVC in adductor pollicis, near 90 % in biceps);
 * rate coding: a unit fires at 8 Hz when recruited and its rate rises linearly with the
   excitation to its peak rate (35 Hz for the first unit, 25 Hz for the last: the later, larger
   units reach lower peak rates, Fuglevand 1993); inter-spike intervals vary with a coefficient of
-  variation of 10-20 % (per unit; Clamann 1969, Matthews 1996);
+  variation of 10-20 % (per unit; Clamann 1969, Biophys J 9:1233);
 * twitch sizes spread exponentially over a range of 100; a unit's action-potential amplitude
   grows with its twitch size to the power 0.2 (range 2.5: at the surface, depth matters more
   than size), its conduction velocity (CV) from 3.2 to
   4.8 m/s with its size (Andreassen and Arendt-Nielsen 1987).
 
 The muscle's activation (fraction of MVC, ``sim.emg_model.trial_activation``: unchanged in
-meaning) is its excitation; fatigue raises it (the drive needed for the same force, up to +25 %).
+meaning) is the pool's excitation, the normalised drive that sets recruitment and rates;
+fatigue raises it (the drive needed for the same force, up to +25 %).  With action potentials
+that grow little with unit size (depth matters more at the surface), the RMS grows
+sub-linearly with the activation: about as its square root above 5 % (the noise model is
+linear), steeper near recruitment onset; see README "Synthetic EMG physiology".
 
 Action potentials (a volume-conductor approximation).  A unit sits at a depth and a position
 across its muscle (uniform over an elliptic cross-section below a subject-specific skin and fat

@@ -1,0 +1,292 @@
+"""The motor-unit EMG generator (sim/emg_units.py, EmgSynthConfig(model="motor_units")): rate
+coding, action-potential energy, streaming and seeds, and the physiological targets measured
+with intent.emg.stats on short constant contractions (README "Synthetic EMG physiology")."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.emg_physiology import FOREARM, fatigue_sweep, level_sweep, summarize_sweep
+from intent.emg import stats
+from intent.taxonomy import PHASE_IDS
+from sim.catalog import Catalog
+from sim.emg import EmgSynthConfig, SubjectEmg, fatigue_state
+from sim.emg_model import MUSCLES, N_MUSCLES, armband_montage
+from sim import emg_units as eu
+from sim.hand import load_preshapes
+from sim.protocol import subjects
+from sim.trial import setup_trial
+
+SEED = 4
+MU = EmgSynthConfig.preset("motor_units_clean")
+
+
+@pytest.fixture(scope="module")
+def world():
+    cat = Catalog()
+    subj = subjects(SEED, 1)
+    pre = load_preshapes()
+    obj = cat.by_label(1)[0]
+    setups = {(s, t): setup_trial(pre, obj, s, t, subj[0], SEED) for s in ("cw", "ccw") for t in range(2)}
+    return {"subject": subj[0], "setups": setups}
+
+
+def trial(world, config, session="cw", t=0, session_time=0.0, seed=SEED):
+    st = world["setups"][(session, t)]
+    return SubjectEmg(config, world["subject"], seed).trial(st.motion, st.spec, session, t, session_time=session_time)
+
+
+@pytest.fixture(scope="module")
+def pool():
+    return eu.draw_pool(np.random.default_rng(0), np.full(N_MUSCLES, 300.0))
+
+
+# --- the pool and its spike trains ------------------------------------------------------------------
+
+
+def test_pool_follows_the_recruitment_model(pool):
+    for m in range(N_MUSCLES):
+        u = pool.muscle == m
+        thr = pool.threshold[u]
+        assert np.all(np.diff(thr) > 0)
+        assert thr[-1] / thr[0] == pytest.approx(eu.RECRUITMENT_RANGE)
+        assert np.allclose(np.diff(np.log(thr)), np.log(thr[1] / thr[0]))  # exponential spread
+        assert pool.peak_hz[u][0] == eu.PEAK_RATE_FIRST_HZ
+        # the last unit reaches its peak rate exactly at full excitation
+        last = np.flatnonzero(u)[-1]
+        assert eu.MIN_RATE_HZ + pool.gain_hz[last] * (1.0 - pool.threshold[last]) == pytest.approx(pool.peak_hz[last])
+    assert np.all((pool.isi_cv >= 0.10) & (pool.isi_cv <= 0.20))
+    r = pool.rates(np.full(N_MUSCLES, 0.1))
+    below = pool.threshold > 0.1
+    assert np.all(r[below] == 0) and np.all(r[~below] >= eu.MIN_RATE_HZ)
+
+
+def test_spike_trains_fire_at_the_rate_coded_rate_with_the_units_variability(pool):
+    level = 0.3
+    t = np.arange(0.0, 20.0, eu_grid := 0.005)
+    exc = np.full((len(t), N_MUSCLES), level)
+    units = np.flatnonzero(pool.muscle == MUSCLES.index("EDC"))
+    times, who = eu.spike_trains(pool, t, exc, np.random.default_rng(1), units)
+    assert np.all(np.diff(times) >= 0) and set(np.unique(who)) <= set(units)
+    expected = pool.rates(exc[0])
+    for u in units[::10]:
+        ft = times[who == u]
+        if expected[u] == 0:
+            assert len(ft) == 0
+            continue
+        isi = np.diff(ft)
+        # independent check against the rate-coding formula and the unit's own CV
+        assert 1.0 / isi.mean() == pytest.approx(expected[u], rel=0.03)
+        assert isi.std() / isi.mean() == pytest.approx(pool.isi_cv[u], abs=0.04)
+    assert eu_grid == 0.005
+
+
+def test_bipolar_energy_closed_form_matches_numerical_integration():
+    t = np.linspace(-0.05, 0.05, 200001)
+    for w, d in ((0.001, 0.005), (0.003, 0.002), (0.002, 0.0)):
+        s = eu.ricker(t, w) - eu.ricker(t - d, w)
+        assert float(eu.bipolar_ricker_energy(np.array(w), np.array(d))) == pytest.approx(
+            np.sum(s * s) * (t[1] - t[0]), rel=1e-4)
+
+
+def test_volume_conductor_amplitude_falls_and_width_grows_with_distance(pool):
+    near = eu.unit_geometry(pool, armband_montage(16))
+    amp, width, dist = near
+    on = np.isfinite(dist)
+    # for every unit: the nearer electrode sees a larger and narrower action potential
+    u = np.flatnonzero(pool.segment == eu.SEGMENTS.index("forearm"))[:50]
+    for k in u:
+        order = np.argsort(dist[:, k])
+        assert np.all(np.diff(amp[order, k]) <= 0) and np.all(np.diff(width[order, k]) >= 0)
+    assert np.all(amp[~on] == 0)
+    g = eu.distance_gain(np.array([0.0, 0.5, 1.0, 2.0, 4.0]))
+    assert g[0] == pytest.approx(1.0 + eu.FAR_FIELD) and np.all(np.diff(g) < 0)
+
+
+# --- the generator ----------------------------------------------------------------------------------
+
+
+def test_model_option_and_presets():
+    assert EmgSynthConfig().model == "noise" and EmgSynthConfig.preset("paper").model == "noise"
+    assert EmgSynthConfig.preset("motor_units").model == "motor_units"
+    assert EmgSynthConfig.preset("fatigue", model="motor_units").fatigue == 1.0
+    with pytest.raises(ValueError, match=r"EmgSynthConfig\.model\b.*noise"):
+        EmgSynthConfig(model="spikes")
+    assert EmgSynthConfig.from_dict(MU.to_dict()) == MU
+    assert SubjectEmg(EmgSynthConfig(), 0, SEED).pool is None
+    with pytest.raises(RuntimeError, match="no motor units"):
+        SubjectEmg(EmgSynthConfig(), 0, SEED).unit_geometry(0)
+
+
+def test_motor_unit_trial_shape_phases_and_determinism(world):
+    tr = trial(world, EmgSynthConfig.preset("motor_units")).result()
+    assert tr.emg.shape == (6250, 12) and np.isfinite(tr.emg).all() and tr.info["model"] == "motor_units"
+    again = trial(world, EmgSynthConfig.preset("motor_units")).result()
+    np.testing.assert_array_equal(tr.emg, again.emg)
+    other = trial(world, EmgSynthConfig.preset("motor_units"), seed=SEED + 1).result()
+    assert not np.array_equal(tr.emg, other.emg)
+    y = stats.bandpass(tr.emg, tr.fs)
+    rms = {k: np.sqrt(np.mean(y[tr.phase == v] ** 2, axis=0)) for k, v in PHASE_IDS.items()}
+    hand = [MUSCLES.index(m) for m in ("FDS", "ECR", "FCU")]
+    assert np.all(rms["grasp"][hand] > 3 * rms["rest"][hand])
+    assert 1e-5 < np.median(rms["grasp"]) < 1e-3  # tens to hundreds of microvolts
+
+
+@pytest.mark.parametrize("preset", ["motor_units", "motor_units_artifacts"])
+def test_motor_unit_streaming_equals_whole_trial(world, preset):
+    cfg = EmgSynthConfig.preset(preset, bad_channel=1.0, bad_channel_mode="noisy")
+    whole = trial(world, cfg, "ccw", 1, 600.0).result().emg
+    for sizes in ([7, 1000], [1, 499, 500, 3, 2000]):
+        stream = trial(world, cfg, "ccw", 1, 600.0)
+        parts, i = [], 0
+        while stream.remaining:
+            parts.append(stream.read(sizes[i % len(sizes)]))
+            i += 1
+        np.testing.assert_array_equal(np.concatenate(parts), whole)
+
+
+def test_any_channel_count_and_rate(world):
+    st = world["setups"][("cw", 0)]
+    for cfg, shape in ((EmgSynthConfig(model="motor_units", n_channels=8, fs=1000.0), (4000, 8)),
+                       (EmgSynthConfig(model="motor_units", n_channels=3, muscles=("EDC", "FDS", "BIC"), fs=4000.0),
+                        (16000, 3))):
+        tr = SubjectEmg(cfg, world["subject"], SEED).trial(st.motion, st.spec, "cw", 0).result()
+        assert tr.emg.shape == shape and np.isfinite(tr.emg).all() and np.std(tr.emg, axis=0).min() > 0
+
+
+def test_mvc_recordings_reach_the_calibrated_amplitude(world):
+    model = SubjectEmg(MU, world["subject"], SEED)
+    mvc = model.mvc_recordings(seconds=2.0)  # ramp from 0.6 s, full effort from 1.1 s
+    assert [m for m, _ in mvc] == list(MUSCLES)
+    ref = stats.mvc_rms([x for _, x in mvc], MU.fs)
+    # calibrated at the belly; placement error and the subject's MVC effort lower it somewhat
+    ratio = ref * 1e6 / model.phys.mvc_uv
+    assert 0.3 < np.median(ratio) < 1.3
+    tr = trial(world, MU).result()
+    rms, _ = stats.window_stats(stats.bandpass(tr.emg, tr.fs), tr.fs, 0.5)
+    assert np.all(ref > rms.max(axis=0))
+
+
+def test_electrode_shift_moves_electrodes_relative_to_units(world):
+    cfg = EmgSynthConfig.preset("motor_units_clean", electrode_shift_cm=1.5)
+    a, b = SubjectEmg(MU, world["subject"], SEED), SubjectEmg(cfg, world["subject"], SEED)
+    np.testing.assert_array_equal(a.unit_geometry(0)[0], b.unit_geometry(0)[0])
+    assert not np.allclose(a.unit_geometry(1)[0], b.unit_geometry(1)[0])
+    np.testing.assert_array_equal(trial(world, MU, "cw").result().emg, trial(world, cfg, "cw").result().emg)
+    assert not np.allclose(trial(world, MU, "ccw").result().emg, trial(world, cfg, "ccw").result().emg)
+
+
+def test_fatigue_in_a_trial_lowers_median_frequency_and_raises_amplitude(world):
+    late = 1500.0
+    fresh = trial(world, MU, session_time=late).result()
+    tired = trial(world, MU.replace(fatigue=1.0), session_time=late).result()
+    g = fresh.phase == PHASE_IDS["grasp"]
+    yf, yt = stats.bandpass(fresh.emg[g], fresh.fs), stats.bandpass(tired.emg[g], tired.fs)
+    fore = [MUSCLES.index(m) for m in FOREARM]
+    ratio = stats.median_frequency(yt, tired.fs)[fore] / stats.median_frequency(yf, fresh.fs)[fore]
+    predicted = 1.0 - eu.FATIGUE_CV_DROP * fatigue_state(0, late)  # forearm weights 0.7-1.0
+    assert np.median(ratio) < 1.0 - 0.5 * (1.0 - predicted)
+    assert np.median(np.std(yt, axis=0)[fore] / np.std(yf, axis=0)[fore]) > 1.1
+    start = trial(world, MU.replace(fatigue=1.0), session_time=0.0).result().emg
+    np.testing.assert_array_equal(start, trial(world, MU, session_time=0.0).result().emg)
+
+
+def test_contraction_input_is_checked():
+    model = SubjectEmg(MU, 0, SEED)
+    with pytest.raises(ValueError, match="activation must be"):
+        model.contraction(np.zeros((10, 3)))
+    with pytest.raises(ValueError, match="fractions of MVC"):
+        model.contraction(np.full((10, N_MUSCLES), 1.5))
+    with pytest.raises(ValueError, match="fatigue_level"):
+        model.contraction(np.zeros((10, N_MUSCLES)), fatigue_level=2.0)
+    x = model.contraction(np.full((800, N_MUSCLES), 0.2), key=3)
+    np.testing.assert_array_equal(x, model.contraction(np.full((800, N_MUSCLES), 0.2), key=3))
+
+
+# --- physiological targets (README "Synthetic EMG physiology") --------------------------------------
+
+LOW, HIGH = (0.05, 0.10, 0.15), (0.6, 0.8)
+
+
+@pytest.fixture(scope="module")
+def sweeps():
+    out = {}
+    for model in ("noise", "motor_units"):
+        cfg = EmgSynthConfig.preset("clean", model=model)
+        out[model] = level_sweep(cfg, SEED, subjects=(0, 1), levels=LOW + (0.3,) + HIGH, seconds=1.6)
+    return out
+
+
+def _forearm(sw, key):
+    idx = [sw["channels"].index(c) for c in FOREARM]
+    return sw[key][:, :, idx]
+
+
+def test_kurtosis_falls_with_contraction_level(sweeps):
+    k = _forearm(sweeps["motor_units"], "kurtosis")
+    nl = len(LOW)
+    assert np.median(k[:, :nl]) > 1.0  # super-Gaussian below 20 % MVC
+    assert abs(np.median(k[:, -len(HIGH):])) < 0.5  # near Gaussian above 60 %
+    assert np.median(k[:, 0]) > np.median(k[:, nl]) > np.median(k[:, -1]) - 0.1
+    # the noise model is Gaussian at every level: what the motor units are for
+    assert np.all(np.abs(np.median(_forearm(sweeps["noise"], "kurtosis"), axis=(0, 2))) < 0.3)
+
+
+def test_median_frequency_of_forearm_channels_in_range(sweeps):
+    f = _forearm(sweeps["motor_units"], "median_frequency_hz")
+    assert 60.0 <= np.median(f) <= 120.0
+    assert np.percentile(f[:, 1:], 10) >= 50.0 and np.percentile(f[:, 1:], 90) <= 140.0
+
+
+def test_median_frequency_falls_with_fatigue_as_conduction_velocity():
+    fs = fatigue_sweep(EmgSynthConfig.preset("clean", model="motor_units"), SEED, subjects=(0,), level=0.3,
+                       fatigue_levels=(0.0, 0.5, 1.0), seconds=1.6)
+    idx = [fs["channels"].index(c) for c in FOREARM]
+    ratio = fs["median_frequency_hz"][:, :, idx] / fs["median_frequency_hz"][:, :1, idx]
+    predicted = fs["predicted_ratio"][:, idx]
+    for j in (1, 2):  # a spectrum stretched by the CV factor: the median frequency scales with it
+        assert np.median(ratio[:, j]) == pytest.approx(np.median(predicted[j]), abs=0.04)
+
+
+def test_correlation_falls_with_electrode_distance():
+    cfg = EmgSynthConfig(model="motor_units", n_channels=16, mains_hz=0.0, mains_uv=0.0, noise_floor_uv=0.2,
+                         dc_offset_uv=0.0, electrode_sd_cm=0.0)
+    sw = level_sweep(cfg, SEED, subjects=(0,), levels=(0.2, 0.4), seconds=1.6)
+    rows = summarize_sweep(sw)["correlation_vs_distance"]
+    near = next(r for r in rows if r["distance_cm"] == [0.0, 2.0])  # neighbours 1.6 cm apart
+    far = [r["median"] for r in rows if r["distance_cm"][0] >= 4.0 and r["median"] is not None and
+           math.isfinite(r["distance_cm"][0])]
+    assert near["n"] > 0 and near["median"] > 2.0 * max(far)
+
+
+def test_rms_grows_sublinearly_with_the_number_of_active_units(pool):
+    """Units added one by one at a fixed rate: independent trains sum incoherently, so the RMS
+    grows about as the square root of their number (Day and Hulliger 2001)."""
+    fs = 1562.5
+    m = MUSCLES.index("EDC")
+    geo = eu.unit_geometry(pool, armband_montage(8))
+    units_all = np.flatnonzero(pool.muscle == m)
+    t = np.arange(-0.05, 2.0, 0.005)
+    exc = np.full((len(t), N_MUSCLES), 1.0)
+    counts = np.array([4, 8, 16, 32, 64, 128])
+    slopes = []
+    for order_seed in range(4):
+        order = np.random.default_rng(order_seed).permutation(units_all)
+        rms = []
+        for n in counts:
+            units = order[:n]
+            times, who = eu.spike_trains(pool, t, exc, np.random.default_rng(9), units)
+            y = eu.UnitSignal(pool, geo, fs, np.ones(N_MUSCLES), times, who, units).block(0, int(2.0 * fs))
+            rms.append(np.sqrt(np.mean(y ** 2)))
+        slopes.append(np.polyfit(np.log(counts), np.log(rms), 1)[0])
+    assert 0.3 < np.mean(slopes) < 0.75
+
+
+def test_amplitude_grows_with_activation(sweeps):
+    r = np.median(_forearm(sweeps["motor_units"], "rms_uv"), axis=(0, 2))
+    assert np.all(np.diff(r) > 0)
+    s = summarize_sweep(sweeps["motor_units"], FOREARM)["amplitude_vs_activation"]["loglog_slope"]
+    assert 0.2 < s < 1.0
