@@ -9,15 +9,17 @@ Measures
      next to scikit-learn's own predict_proba on one sample for comparison;
   3. GGS time per 4 s, 12-channel trial (6250 samples, K=3; target <= 100 ms), and agreement of
      its breakpoints with the authors' published algorithm (tests/reference_ggs.py);
-  4. synthesis speed of the simulator's EMG generator (sim/emg.py, default preset): 4 s trials
-     of the protocol, 12 channels at 1562.5 Hz, whole-trial and streamed in 50-sample chunks, as
-     a multiple of real time (target >= 50x), with the MVC recordings of a subject.
+  4. synthesis speed of the simulator's EMG generator (sim/emg.py, default preset), both models:
+     4 s trials of the protocol, 12 channels at 1562.5 Hz, whole-trial and streamed in 50-sample
+     chunks, as a multiple of real time (targets: noise >= 50x, motor units >= 30x), with the MVC
+     recordings of a subject.  --synthesis-only measures just this.
 
 Signals: band-limited Gaussian noise whose per-channel variance is constant within each phase
 (rest, reach, grasp, return) and follows a fixed pattern per grasp label -- enough structure to
 train realistic forests, not a model of real EMG.
 
   scripts/bench_emg.py --json out/bench_emg.json
+  scripts/bench_emg.py --synthesis-only --json out/bench_emg_synthesis.json
 """
 
 from __future__ import annotations
@@ -236,7 +238,10 @@ def bench_ggs(rng: np.random.Generator, n_trials: int, n_reference: int, lam: fl
     return out
 
 
-def bench_synthesis(n_trials: int, seed: int) -> Dict:
+SYNTH_TARGETS = {"noise": 50.0, "motor_units": 30.0}
+
+
+def bench_synthesis(n_trials: int, seed: int, model_name: str = "noise") -> Dict:
     """Real-time factor of the EMG generator on protocol trials (motion planning not timed)."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from sim.catalog import Catalog
@@ -245,7 +250,7 @@ def bench_synthesis(n_trials: int, seed: int) -> Dict:
     from sim.protocol import TRIAL_DURATION, subjects
     from sim.trial import setup_trial
 
-    cfg = EmgSynthConfig.preset("default")
+    cfg = EmgSynthConfig.preset("default", model=model_name)
     subject = subjects(seed, 1)[0]
     objects = list(Catalog().objects)
     pre = load_preshapes()
@@ -273,8 +278,10 @@ def bench_synthesis(n_trials: int, seed: int) -> Dict:
     t_mvc = time.perf_counter() - t0
     mvc_seconds = sum(len(x) for _, x in mvc) / cfg.fs
     w, s_ = float(np.median(whole)), float(np.median(streamed))
+    target = SYNTH_TARGETS[model_name]
     return {
-        "preset": "default", "channels": cfg.n_channels, "fs": cfg.fs, "trial_s": TRIAL_DURATION,
+        "preset": "default", "model": model_name, "seed": seed, "channels": cfg.n_channels, "fs": cfg.fs,
+        "trial_s": TRIAL_DURATION,
         "n_trials": n_trials,
         "ms_per_trial_whole": 1e3 * w,
         "ms_per_trial_setup": 1e3 * float(np.median(first)),
@@ -283,9 +290,22 @@ def bench_synthesis(n_trials: int, seed: int) -> Dict:
         "realtime_factor_streamed_50": TRIAL_DURATION / (s_ + float(np.median(first))),
         "subject_model_ms": 1e3 * t_subject,
         "mvc_realtime_factor": mvc_seconds / t_mvc,
-        "target_realtime_factor": 50.0,
-        "meets_target": TRIAL_DURATION / w >= 50.0,
+        "target_realtime_factor": target,
+        "meets_target": TRIAL_DURATION / w >= target,
     }
+
+
+def _synthesis(report: Dict, args) -> None:
+    """(4) for both generator models, measured in this run one after the other."""
+    report["synthesis"] = {}
+    for name in ("noise", "motor_units"):
+        print(f"EMG synthesis ({name}) ...", flush=True)
+        report["synthesis"][name] = sy = bench_synthesis(args.synth_trials, args.seed, name)
+        print(f"  {sy['ms_per_trial_whole']:.1f} ms per 4 s 12-channel trial: {sy['realtime_factor_whole']:.0f}x real "
+              f"time (target {sy['target_realtime_factor']:.0f}x); streamed in 50-sample chunks "
+              f"{sy['realtime_factor_streamed_50']:.0f}x; MVC recordings {sy['mvc_realtime_factor']:.0f}x")
+    report["synthesis"]["motor_units_vs_noise_time"] = (report["synthesis"]["motor_units"]["ms_per_trial_whole"]
+                                                       / report["synthesis"]["noise"]["ms_per_trial_whole"])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -306,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "realistic size (default 0.3)")
     p.add_argument("--max-depth", type=int, default=None, help="forest depth bound (paper: none)")
     p.add_argument("--synth-trials", type=int, default=20, help="trials timed in (4) (default 20)")
+    p.add_argument("--synthesis-only", action="store_true", help="measure only (4), the EMG generator")
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test of this script")
     return p
 
@@ -331,6 +352,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         "versions": package_versions(),
         "settings": vars(args),
     }
+    if args.synthesis_only:
+        _synthesis(report, args)
+        write_json(args.json, report)
+        print(f"wrote {args.json}")
+        return 0
     print("features ...", flush=True)
     report["features"] = f = bench_features(rng, args.feature_seconds, mvc)
     print(f"  vectorised {f['vectorised_windows_per_s']:.0f} windows/s ({f['vectorised_features_per_s']:.3g} features/s), "
@@ -364,11 +390,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         r = g["reference"]
         print(f"  vs published GGS on {r['n_trials']} trial(s): max difference {r['max_breakpoint_difference_samples']} "
               f"samples; reference takes {r['reference_s_per_trial']:.1f} s per trial")
-    print("EMG synthesis ...", flush=True)
-    report["synthesis"] = sy = bench_synthesis(args.synth_trials, args.seed)
-    print(f"  {sy['ms_per_trial_whole']:.1f} ms per 4 s 12-channel trial: {sy['realtime_factor_whole']:.0f}x real time "
-          f"(target 50x); streamed in 50-sample chunks {sy['realtime_factor_streamed_50']:.0f}x; "
-          f"MVC recordings {sy['mvc_realtime_factor']:.0f}x")
+    _synthesis(report, args)
     write_json(args.json, report)
     print(f"wrote {args.json}")
     return 0

@@ -83,4 +83,8 @@ def test_bench_script_smoke(tmp_path):
     assert rep["features"]["values_equal"] is True
     assert rep["ggs"]["reference"]["within_2_samples"] is True
     assert set(rep["latency"]["features_and_both_classifiers"]) >= {"p50_ms", "p99_ms"}
-    assert rep["synthesis"]["channels"] == 12 and rep["synthesis"]["realtime_factor_whole"] > 0
+    for model in ("noise", "motor_units"):
+        sy = rep["synthesis"][model]
+        assert sy["model"] == model and sy["channels"] == 12 and sy["realtime_factor_whole"] > 0
+    assert rep["synthesis"]["motor_units"]["target_realtime_factor"] == 30.0
+    assert rep["synthesis"]["motor_units_vs_noise_time"] > 0
