@@ -61,7 +61,7 @@ BAD_CHANNEL_MODES = ("dead", "noisy")
 #: a volume conductor (``sim.emg_units``).  Everything after the muscles (amplifier, mains,
 #: artefacts, streaming) is shared.
 MODELS = ("noise", "motor_units")
-RATE_GRID_S = 0.005  # time step of the motor units' rate integration
+RATE_GRID_S = 0.01  # time step of the motor units' rate integration (activations change slower)
 SPIKE_LEAD_S = 0.05  # spikes are drawn from this long before a recording starts (no start transient)
 
 

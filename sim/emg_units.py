@@ -331,13 +331,18 @@ class UnitSignal:
         self._p_col = np.stack([pair_c * J + j, pair_c * J + j + 1] * 3, axis=1)
         self._p_w = np.stack([a * (1 - alpha), a * alpha, -a * (1 - alpha) * (1 - beta), -a * alpha * (1 - beta),
                               -a * (1 - alpha) * beta, -a * alpha * beta], axis=1)
+        # keep only the (channel, width) columns some pair reaches, numbered compactly in channel order
         used = np.zeros(C * J, dtype=bool)
         used[self._p_col.ravel()] = True
-        self._p_used_cols = used
         cols = np.flatnonzero(used)
+        compact = np.full(C * J, -1, dtype=np.int64)
+        compact[cols] = np.arange(len(cols))
+        self._p_col = compact[self._p_col]
+        self._n_cols = len(cols)
+        self._col_width = cols % J
         chan = cols // J
-        bounds = np.flatnonzero(np.diff(np.concatenate([[-1], chan, [C]])))
-        self._col_groups = [(int(bounds[i]), int(bounds[i + 1]), int(chan[bounds[i]])) for i in range(len(bounds) - 1)]
+        self._group_start = np.flatnonzero(np.diff(np.concatenate([[-1], chan]))) if len(cols) else np.zeros(0, int)
+        self._group_chan = chan[self._group_start] if len(cols) else np.zeros(0, int)
         # pairs of each (local) unit: [start, end) into the pair arrays
         counts = np.bincount(pair_u, minlength=len(units))
         self._pair_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -357,8 +362,9 @@ class UnitSignal:
             self._render(self._next, -self._next)
 
     def _basis_fft(self, nfft: int) -> np.ndarray:
+        """The basis wavelets' spectra for every compact column, ``(nfft // 2 + 1, columns)``."""
         if nfft not in self._ffts:
-            self._ffts[nfft] = sfft.rfft(self._basis, nfft, axis=0)
+            self._ffts[nfft] = sfft.rfft(self._basis, nfft, axis=0)[:, self._col_width]
         return self._ffts[nfft]
 
     def _render(self, s0: int, B: int) -> np.ndarray:
@@ -375,17 +381,14 @@ class UnitSignal:
             spike_of = np.repeat(np.arange(hi - lo), cnt)
             pair = np.repeat(self._pair_start[su] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) \
                 + np.arange(cnt.sum())
-            rows = ss[spike_of][:, None] + self._p_sample[pair]
-            idx = rows * (self.C * self.J) + self._p_col[pair]
-            CJ = self.C * self.J
-            Z = np.bincount(idx.ravel(), weights=self._p_w[pair].ravel(), minlength=nz * CJ)
-            Z = Z[:nz * CJ].reshape(nz, CJ)
-            used = np.flatnonzero(self._p_used_cols)  # (channel, width) columns any pair can reach
+            K = self._n_cols
+            idx = (ss[spike_of][:, None] + self._p_sample[pair]) * K + self._p_col[pair]
+            Z = np.bincount(idx.ravel(), weights=self._p_w[pair].ravel(), minlength=nz * K)
+            Z = Z[:nz * K].reshape(nz, K)
             nfft = sfft.next_fast_len(out_len, real=True)
-            Zf = sfft.rfft(Z[:, used], nfft, axis=0) * self._basis_fft(nfft)[:, used % self.J]
+            Zf = sfft.rfft(Z, nfft, axis=0) * self._basis_fft(nfft)
             Yf = np.zeros((Zf.shape[0], self.C), dtype=Zf.dtype)
-            for c0, c1, c in self._col_groups:
-                Yf[:, c] = Zf[:, c0:c1].sum(axis=1)
+            Yf[:, self._group_chan] = np.add.reduceat(Zf, self._group_start, axis=1)
             acc = sfft.irfft(Yf, nfft, axis=0)[:out_len]
         else:
             acc = np.zeros((out_len, self.C))
