@@ -260,13 +260,14 @@ def bench_synthesis(n_trials: int, seed: int, model_name: str = "noise") -> Dict
     model = SubjectEmg(cfg, subject, seed)
     t_subject = time.perf_counter() - t0
     model.trial(setups[0].motion, setups[0].spec, setups[0].session, setups[0].trial).result()  # warm-up
-    whole, streamed, first = [], [], []
+    whole, streamed, first, cpu = [], [], [], []
     for st in setups:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         stream = model.trial(st.motion, st.spec, st.session, st.trial, session_time=60.0)
         t1 = time.perf_counter()
         stream.result()
         whole.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         first.append(t1 - t0)
         stream = model.trial(st.motion, st.spec, st.session, st.trial, session_time=60.0)
         t0 = time.perf_counter()
@@ -287,6 +288,10 @@ def bench_synthesis(n_trials: int, seed: int, model_name: str = "noise") -> Dict
         "ms_per_trial_setup": 1e3 * float(np.median(first)),
         "ms_per_trial_streamed_50": 1e3 * s_ + 1e3 * float(np.median(first)),
         "realtime_factor_whole": TRIAL_DURATION / w,
+        # CPU time of this process: what one core costs when the machine is shared (wall time
+        # then includes waiting for the core)
+        "cpu_ms_per_trial_whole": 1e3 * float(np.median(cpu)),
+        "realtime_factor_cpu": TRIAL_DURATION / float(np.median(cpu)),
         "realtime_factor_streamed_50": TRIAL_DURATION / (s_ + float(np.median(first))),
         "subject_model_ms": 1e3 * t_subject,
         "mvc_realtime_factor": mvc_seconds / t_mvc,
@@ -302,7 +307,8 @@ def _synthesis(report: Dict, args) -> None:
         print(f"EMG synthesis ({name}) ...", flush=True)
         report["synthesis"][name] = sy = bench_synthesis(args.synth_trials, args.seed, name)
         print(f"  {sy['ms_per_trial_whole']:.1f} ms per 4 s 12-channel trial: {sy['realtime_factor_whole']:.0f}x real "
-              f"time (target {sy['target_realtime_factor']:.0f}x); streamed in 50-sample chunks "
+              f"time (target {sy['target_realtime_factor']:.0f}x; CPU time {sy['realtime_factor_cpu']:.0f}x); "
+              f"streamed in 50-sample chunks "
               f"{sy['realtime_factor_streamed_50']:.0f}x; MVC recordings {sy['mvc_realtime_factor']:.0f}x")
     report["synthesis"]["motor_units_vs_noise_time"] = (report["synthesis"]["motor_units"]["ms_per_trial_whole"]
                                                        / report["synthesis"]["noise"]["ms_per_trial_whole"])
