@@ -1,6 +1,20 @@
 """Synthetic surface EMG of the forearm, driven by a trial's motion plan (DESIGN.md section 4).
 
-Signal model, per electrode ``c`` and sample ``k`` (microvolts, returned in volts)::
+Two models of what the muscles put on the skin (``EmgSynthConfig.model``); the recording chain
+after the muscles (amplifier band, mains, DC, artefacts, streaming, seeding) is shared:
+
+* ``noise`` (the default, and what every committed number was made with): band-shaped Gaussian
+  noise under each muscle's activation, mixed by a crosstalk matrix (below).  Bit-for-bit the
+  generator of earlier versions, so old results reproduce.
+* ``motor_units``: per muscle a pool of motor units whose spike trains (recruitment and rate
+  coding driven by the same activation) carry bipolar action potentials through a
+  volume-conductor approximation, so kurtosis, spectra, crosstalk and the effects of fatigue
+  and electrode shift come from physiology and geometry (``sim.emg_units``; presets
+  ``motor_units``, ``motor_units_clean``, ``motor_units_artifacts``, or ``model="motor_units"``
+  with any preset).  Fatigue lowers conduction velocity (median frequency falls by the same
+  fraction) and raises the drive; electrode shift moves the electrodes relative to the units.
+
+Signal model of ``noise``, per electrode ``c`` and sample ``k`` (microvolts, returned in volts)::
 
     x_m[k] = A_m * a_m[k] * n_m[k]                      muscle m: MVC amplitude x activation x noise
     y_c[k] = sum_m W[c, m] x_m[k] + floor_c e_c[k]      pick-up with crosstalk, amplifier noise
