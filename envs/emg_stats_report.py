@@ -20,7 +20,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from envs.emg_physiology import FOREARM, level_sweep, montage_distances, summarize_sweep
+from envs.emg_physiology import FOREARM, fatigue_sweep, level_sweep, montage_distances, summarize_sweep
 from intent.emg import stats
 from intent.emg.dataset import EmgDataset, Recording, RecordingError, read_recording
 from sim.emg import EmgSynthConfig
@@ -139,8 +139,15 @@ def sweep_set_stats(model: str, seed: int, subjects: int, seconds: float) -> Dic
     sw = level_sweep(cfg, seed, subjects=tuple(range(subjects)), seconds=seconds)
     forearm = summarize_sweep(sw, FOREARM)
     every = summarize_sweep(sw)
+    fat = fatigue_sweep(cfg, seed, subjects=tuple(range(subjects)), seconds=seconds)
+    idx = [fat["channels"].index(c) for c in FOREARM]
+    mdf = fat["median_frequency_hz"][:, :, idx]
+    fatigue = {"level": fat["level"], "fatigue_levels": fat["fatigue_levels"],
+               "median_frequency_hz_median": np.nanmedian(mdf, axis=(0, 2)).tolist(),
+               "ratio_median": np.nanmedian(mdf / mdf[:, :1], axis=(0, 2)).tolist(),
+               "predicted_ratio_median": np.median(fat["predicted_ratio"][:, idx], axis=1).tolist()}
     return {"kind": "sweep", "model": model, "config": cfg.to_dict(), "seed": seed, "subjects": sw["subjects"],
-            "seconds": seconds, "forearm": forearm, "all_channels": every,
+            "seconds": seconds, "forearm": forearm, "all_channels": every, "fatigue_forearm": fatigue,
             "per_channel": {"channels": sw["channels"], "levels": sw["levels"],
                             "kurtosis": sw["kurtosis"], "median_frequency_hz": sw["median_frequency_hz"],
                             "rms_uv": sw["rms_uv"]}}

@@ -12,7 +12,7 @@ scripts/evaluate_emg.py --synthetic or envs.emg_recordings, imported ones from
 scripts/import_emg.py); NAME=PATH names a set.  A folder's MVC recordings (kind "mvc") give each
 subject's MVC RMS, so levels (fractions of MVC) and kurtosis against level are reported where
 they exist.  --sweep adds, per generator model, constant co-contractions at 2-100 % MVC with a
-known activation (envs/emg_physiology.py).  The figure has a column per set, side by side.
+known activation and a fatigue sweep at 30 % MVC (envs/emg_physiology.py).  The figure has a column per set, side by side.
 """
 
 from __future__ import annotations
@@ -88,6 +88,11 @@ def main(argv: Optional[List[str]] = None) -> int:
             print("  MDF Hz     " + " ".join(f"{v:6.0f}" for v in f["median_frequency_hz_median"]))
             print("  RMS uV     " + " ".join(f"{v:6.1f}" for v in f["rms_uv_median"])
                   + f"   (log-log slope {f['amplitude_vs_activation']['loglog_slope']:.2f})")
+            fz = s["fatigue_forearm"]
+            print(f"  fatigue at {100 * fz['level']:.0f}% MVC: " + ", ".join(
+                f"{f:g}: MDF {m:.0f} Hz (x{r:.3f}, predicted x{p:.3f})" for f, m, r, p in
+                zip(fz["fatigue_levels"], fz["median_frequency_hz_median"], fz["ratio_median"],
+                    fz["predicted_ratio_median"])))
             print("  |r| by distance: " + ", ".join(
                 f"{r['distance_cm'][0]:g}-{r['distance_cm'][1]:g} cm {r['median']:.3f}"
                 for r in f["correlation_vs_distance"] if r["median"] is not None))

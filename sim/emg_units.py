@@ -2,7 +2,11 @@
 
 Per muscle a pool of motor units (Fuglevand, Winter and Patla 1993, J Neurophysiol 70:2470):
 
-* ``n`` units (hand 100, forearm 120-150, arm 200); recruitment thresholds spread
+* ``n`` units (hand 60, forearm 60-90, arm 120: fewer than anatomical counts, e.g. about 120 in
+  FDI (Feinstein et al. 1955) and several hundred in biceps; chosen with the volume conductor
+  below so that the kurtosis falls with level as measured in real recordings: with 100-200
+  units per muscle the kurtosis at 10-20 % MVC is 0.6-1.0 instead of above 1); recruitment
+  thresholds spread
   exponentially (range 30) from ``limit / 30`` to ``limit`` of the maximal excitation, where the
   recruitment limit is 50 % for the small hand muscles (which grade force mostly by rate coding),
   60 % for the forearm and 80 % for the arm muscles (Kukulka and Clamann 1981, Brain Res 219:45:
@@ -96,12 +100,12 @@ MIN_RELATIVE_AMPLITUDE = 2e-3  # unit-electrode pairs weaker than this (of the n
 # the skin (cm: deep muscles under superficial ones), inter-electrode distance (cm), half-length of
 # the fibre region along the limb (cm)
 _POOL = {
-    "FDI": (100, 0.5, 0.5, 0.0, 1.0, 1.5), "APB": (100, 0.5, 0.4, 0.0, 1.0, 1.5),
-    "FDM": (100, 0.5, 0.4, 0.0, 1.0, 1.5), "EI": (100, 0.6, 0.3, 0.8, 2.0, 3.0),
-    "EDC": (150, 0.6, 0.6, 0.0, 2.0, 5.0), "FDS": (150, 0.6, 0.7, 0.3, 2.0, 5.0),
-    "BRD": (120, 0.6, 0.6, 0.0, 2.0, 5.0), "ECR": (120, 0.6, 0.6, 0.0, 2.0, 5.0),
-    "ECU": (120, 0.6, 0.5, 0.0, 2.0, 5.0), "FCU": (120, 0.6, 0.6, 0.0, 2.0, 5.0),
-    "BIC": (200, 0.8, 1.5, 0.0, 2.0, 6.0), "TRI": (200, 0.8, 1.5, 0.0, 2.0, 6.0),
+    "FDI": (60, 0.5, 0.5, 0.0, 1.0, 1.5), "APB": (60, 0.5, 0.4, 0.0, 1.0, 1.5),
+    "FDM": (60, 0.5, 0.4, 0.0, 1.0, 1.5), "EI": (60, 0.6, 0.3, 0.8, 2.0, 3.0),
+    "EDC": (90, 0.6, 0.6, 0.0, 2.0, 5.0), "FDS": (90, 0.6, 0.7, 0.3, 2.0, 5.0),
+    "BRD": (72, 0.6, 0.6, 0.0, 2.0, 5.0), "ECR": (72, 0.6, 0.6, 0.0, 2.0, 5.0),
+    "ECU": (72, 0.6, 0.5, 0.0, 2.0, 5.0), "FCU": (72, 0.6, 0.6, 0.0, 2.0, 5.0),
+    "BIC": (120, 0.8, 1.5, 0.0, 2.0, 6.0), "TRI": (120, 0.8, 1.5, 0.0, 2.0, 6.0),
 }
 _FAT_CM = {"hand": 0.2, "forearm": 0.3, "arm": 0.4}  # skin and fat over the muscles (x U(0.7, 1.5))
 
