@@ -98,7 +98,8 @@ def fatigue_sweep(config: EmgSynthConfig, seed: int, subjects: Sequence[int] = (
             out[i, j] = stats.median_frequency(stats.bandpass(x, config.fs), config.fs)
     w = np.array([MUSCLE_TABLE[MUSCLES.index(c)].fatigue_weight if c in MUSCLES else 1.0 for c in config.channels])
     predicted = np.array([1.0 - FATIGUE_CV_DROP * float(f) * w for f in fatigue_levels])
-    return {"fatigue_levels": list(map(float, fatigue_levels)), "level": float(level), "channels": list(config.channels),
+    return {"fatigue_levels": list(map(float, fatigue_levels)), "level": float(level),
+            "channels": list(config.channels),
             "median_frequency_hz": out, "predicted_ratio": predicted, "subjects": [int(s) for s in subjects]}
 
 

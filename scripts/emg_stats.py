@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 from typing import List, Optional
 
 from envs.emg_stats_report import load_set, plot_sets, read_positions, recording_set_stats, sweep_set_stats

@@ -188,7 +188,8 @@ def _binned(x: np.ndarray, y: np.ndarray, bins: Sequence[float], key: str) -> Li
     return rows
 
 
-def kurtosis_vs_level(levels: np.ndarray, kurtosis: np.ndarray, bins: Sequence[float] = LEVEL_BINS) -> List[Dict[str, Any]]:
+def kurtosis_vs_level(levels: np.ndarray, kurtosis: np.ndarray,
+                      bins: Sequence[float] = LEVEL_BINS) -> List[Dict[str, Any]]:
     """Median (and quartiles) of window kurtosis per bin of the level (fraction of MVC)."""
     return _binned(levels, kurtosis, bins, "level")
 
