@@ -263,26 +263,31 @@ def test_correlation_falls_with_electrode_distance():
 
 
 def test_rms_grows_sublinearly_with_the_number_of_active_units(pool):
-    """Units added one by one at a fixed rate: independent trains sum incoherently, so the RMS
-    grows about as the square root of their number (Day and Hulliger 2001)."""
+    """Independent trains sum incoherently (Day and Hulliger 2001): the signal of n units is the
+    exact sum of each unit's own signal, its power the sum of their powers (within the small
+    chance correlations of independent trains), so its RMS grows as sqrt(n) for like units and
+    stays far below the sum of their RMS values."""
     fs = 1562.5
-    m = MUSCLES.index("EDC")
     geo = eu.unit_geometry(pool, armband_montage(8))
-    units_all = np.flatnonzero(pool.muscle == m)
+    units = np.random.default_rng(0).permutation(np.flatnonzero(pool.muscle == MUSCLES.index("EDC")))[:32]
     t = np.arange(-0.05, 2.0, 0.005)
     exc = np.full((len(t), N_MUSCLES), 1.0)
-    counts = np.array([4, 8, 16, 32, 64, 128])
-    slopes = []
-    for order_seed in range(4):
-        order = np.random.default_rng(order_seed).permutation(units_all)
-        rms = []
-        for n in counts:
-            units = order[:n]
-            times, who = eu.spike_trains(pool, t, exc, np.random.default_rng(9), units)
-            y = eu.UnitSignal(pool, geo, fs, np.ones(N_MUSCLES), times, who, units).block(0, int(2.0 * fs))
-            rms.append(np.sqrt(np.mean(y ** 2)))
-        slopes.append(np.polyfit(np.log(counts), np.log(rms), 1)[0])
-    assert 0.3 < np.mean(slopes) < 0.75
+    times, who = eu.spike_trains(pool, t, exc, np.random.default_rng(9), units)
+    n = int(2.0 * fs)
+
+    def signal_of(sel):
+        keep = np.isin(who, sel)
+        return eu.UnitSignal(pool, geo, fs, np.ones(N_MUSCLES), times[keep], who[keep], sel).block(0, n)
+
+    whole = signal_of(units)
+    parts = [signal_of(units[k:k + 1]) for k in range(len(units))]
+    np.testing.assert_allclose(np.sum(parts, axis=0), whole, rtol=1e-9, atol=1e-9 * np.abs(whole).max())
+    power = np.mean(whole ** 2, axis=0)
+    part_power = np.sum([np.mean(p ** 2, axis=0) for p in parts], axis=0)
+    strong = power > 0.05 * power.max()
+    np.testing.assert_allclose(power[strong], part_power[strong], rtol=0.15)
+    part_rms = np.sum([np.sqrt(np.mean(p ** 2, axis=0)) for p in parts], axis=0)
+    assert np.all(np.sqrt(power[strong]) < 0.6 * part_rms[strong])  # 32 like units: about 1/sqrt(32) of linear
 
 
 def test_amplitude_grows_with_activation(sweeps):
