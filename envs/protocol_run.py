@@ -32,17 +32,22 @@ trials (their own 4/2 split) as the training recordings; every trial's arm follo
 recorded phase events (``envs.replay``).  A replay of sessions exported from the simulator
 (``scripts/export_session.py``) gives the synthetic run's results.
 
-Work is spread over ``workers`` spawned processes (one scene and renderer per object at a time,
-one detector per process); every trial draws from its own seeded streams, so results do not
-depend on the worker count.
+Work is spread over ``workers`` spawned processes, or over Ray actors with ``ray`` (an address,
+``"auto"`` or ``"local"``: :mod:`envs.backends`); each worker holds one detector and one scene and
+renderer per object at a time.  A job is all test trials of one (subject, object); results are
+stored as jobs finish, a worker that dies is replaced and its job run again (bounded), and every
+trial draws from its own seeded streams, so results depend neither on the worker count nor on
+the backend nor on crashes along the way.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
-import multiprocessing as mp
+import os
+import socket
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -107,7 +112,8 @@ class RunConfig:
     sessions: Optional[Tuple[str, ...]] = None
     fusion: Optional[Tuple[str, ...]] = None  # fusion rules that drive the hand (closed loop); None: preset's
     seed: int = 0
-    workers: int = 2
+    workers: int = 2  # with ray: Ray actors, 0 = one per cluster CPU
+    ray: Optional[str] = None  # None: local processes; "local", "auto" or a cluster address: Ray actors
     emg_preset: str = "default"
     vision_every: int = 2  # a head-camera frame every this many 32 ms control steps
     image_size: Tuple[int, int] = (480, 270)
@@ -167,8 +173,8 @@ class RunConfig:
         subjects = int(self.subjects if self.subjects is not None else p.subjects)
         if subjects < 1:
             raise ValueError(f"--subjects must be >= 1, got {subjects}")
-        if self.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.workers < (0 if self.ray else 1):
+            raise ValueError(f"--workers must be >= {0 if self.ray else 1}, got {self.workers}")
         if self.vision_every < 1:
             raise ValueError(f"--vision-every must be >= 1, got {self.vision_every}")
         if self.selection not in SELECTIONS:
@@ -205,11 +211,11 @@ class RunConfig:
         return json_safe(d)
 
     def result_key(self) -> str:
-        """Hash of everything a stored trial result depends on (not workers, examples, progress)."""
+        """Hash of everything a stored trial result depends on (not workers, backend, examples, progress)."""
         if self.detector is None or self.cache is None:
             return self.resolved().result_key()
         d = self.to_dict()
-        for k in ("workers", "examples", "progress", "out", "cache", "preset"):
+        for k in ("workers", "ray", "examples", "progress", "out", "cache", "preset"):
             d.pop(k, None)
         d["sources"] = source_fingerprint(_RESULT_SOURCES)
         if self.replay:
@@ -306,6 +312,11 @@ def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_
         cv2.setNumThreads(1)
     except ImportError:  # pragma: no cover
         pass
+    for path in [cfg_dict["detector"], *model_paths.values()]:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{path}: not found on worker host {socket.gethostname()} (pid {os.getpid()}): "
+                                    f"every worker reads the detector and OUT/cache at the driver's paths, so on a "
+                                    f"cluster they must lie on a shared file system (README: a Ray cluster)")
     _W.clear()
     _W["cfg"] = cfg_dict
     _W["catalog"] = Catalog()
@@ -579,19 +590,34 @@ def load_trial(path: Path, run_key: Optional[str] = None) -> Dict[str, Any]:
 # --- the driver ---------------------------------------------------------------------------------
 
 
-def _pool(workers: int, initargs: tuple):
-    ctx = mp.get_context("spawn")  # forking a process with an OpenGL context hangs
-    return ctx.Pool(workers, initializer=_init_worker, initargs=initargs)
+@contextlib.contextmanager
+def open_backend(cfg: RunConfig, backend=None):
+    """``backend`` when given (a sweep shares one over its runs), else the run's own
+    (:func:`envs.backends.make_backend` of ``cfg.workers`` and ``cfg.ray``), closed afterwards."""
+    from envs.backends import make_backend
 
-
-def _imap(workers: int, initargs: tuple, fn, jobs: Sequence[Any]) -> Iterable[Any]:
-    if workers <= 1 or len(jobs) <= 1:
-        _init_worker(*initargs)
-        for j in jobs:
-            yield fn(j)
+    if backend is not None:
+        yield backend
         return
-    with _pool(min(workers, len(jobs)), initargs) as pool:
-        yield from pool.imap(fn, jobs)
+    with make_backend(cfg.workers, cfg.ray) as b:
+        yield b
+
+
+def _imap(backend, initargs: tuple, fn, jobs: Sequence[Any]) -> Iterable[Tuple[int, Any]]:
+    """``(job index, result)`` as jobs finish; a lone job of a local run runs in this process
+    (spawning a worker for it would only add its start-up)."""
+    from envs.backends import InProcess, LocalProcesses
+
+    if isinstance(backend, LocalProcesses) and len(jobs) <= 1:
+        backend = InProcess()
+    yield from backend.map(_init_worker, initargs, fn, jobs, describe=_describe_job)
+
+
+def _describe_job(job) -> str:
+    keys = job[1] if isinstance(job[0], int) else job[0]  # calibration (subject, keys, ...) or test (keys, variants)
+    k = keys[0]
+    return (f"subject {k.subject}, object {k.object_name}: trials "
+            + ", ".join(f"{x.session} t{x.trial}" for x in keys))
 
 
 def prepare_decoders(cfg: RunConfig, timing: Dict[str, float]) -> Tuple[Dict[int, str], Dict[str, Any]]:
@@ -645,7 +671,7 @@ def prepare_decoders(cfg: RunConfig, timing: Dict[str, float]) -> Tuple[Dict[int
 
 
 def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
-              timing: Dict[str, float]) -> Dict[int, Dict[str, Any]]:
+              timing: Dict[str, float], backend=None) -> Dict[int, Dict[str, Any]]:
     """Stage 3, per subject: reliability exponents fitted on held-out decodes of training trials
     and the median GGS reach duration (the controller's timing prior)."""
     from envs.decoders import annotate, fold_models
@@ -687,7 +713,7 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
             for f, m in enumerate(models):
                 fp = cache / "models" / f"{sid}_fold{f}.skops"
                 save_model(m, fp)
-                fold_paths.append(str(fp))
+                fold_paths.append(str(fp.resolve()))  # workers may run elsewhere (another cwd)
             fold_info[s] = (path, want)
             keys = calibration_keys(cfg, s)
             by_obj: Dict[str, List[TrialKey]] = {}
@@ -696,12 +722,20 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
             jobs += [(s, ks, fold_paths, folds) for ks in by_obj.values()]
             prep.update(1)
         prep.close()
-        decisions: Dict[int, List[Dict[str, np.ndarray]]] = {s: [] for s, _, _ in todo}
         bar = prog.bar(len(jobs), "calibration: training trials, held-out decodes", "object", cfg.progress)
-        for s, rows in _imap(cfg.workers, _initargs(cfg, model_paths, {}), _calibration_job, jobs):
-            decisions[s] += rows
-            bar.update(1)
+        by_job: Dict[int, Tuple[int, List[Dict[str, np.ndarray]]]] = {}
+        with open_backend(cfg, backend) as b:
+            replaced = b.replaced
+            for i, result in _imap(b, _initargs(cfg, model_paths, {}), _calibration_job, jobs):
+                by_job[i] = result
+                bar.update(1)
+            timing["workers_replaced"] = timing.get("workers_replaced", 0) + b.replaced - replaced
         bar.close()
+        # in job order, whatever order the jobs finished in: the fit sees the same rows
+        decisions: Dict[int, List[Dict[str, np.ndarray]]] = {s: [] for s, _, _ in todo}
+        for i in sorted(by_job):
+            s, rows = by_job[i]
+            decisions[s] += rows
         for s, rows in decisions.items():
             cat = {k: np.concatenate([r[k] for r in rows]) for k in ("emg", "vision", "missing", "truth")}
             rel = fit_reliability(cat["emg"], cat["vision"], cat["missing"], cat["truth"])
@@ -713,12 +747,18 @@ def calibrate(cfg: RunConfig, info: Dict[str, Any], model_paths: Dict[int, str],
 
 
 def _initargs(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dict[str, Any]]) -> tuple:
+    """What a worker is built from, with absolute paths (a Ray worker's working directory is not
+    the driver's)."""
     d = cfg.to_dict()
-    return (d, {str(k): v for k, v in model_paths.items()}, {str(k): v for k, v in params.items()})
+    for k in ("detector", "cache", "out", "replay"):
+        if d.get(k):
+            d[k] = str(Path(d[k]).resolve())
+    return (d, {str(k): str(Path(v).resolve()) for k, v in model_paths.items()},
+            {str(k): v for k, v in params.items()})
 
 
 def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dict[str, Any]],
-                    timing: Dict[str, float]) -> Dict[str, Any]:
+                    timing: Dict[str, float], backend=None) -> Dict[str, Any]:
     """Stage 4: every test trial with every policy; stored per trial; resumes."""
     t0 = time.perf_counter()
     out_dir = Path(cfg.out) / "trials"
@@ -742,13 +782,16 @@ def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[in
         jobs.setdefault((k.subject, k.object_name), []).append(k)
     job_list = [(ks, variants) for ks in jobs.values()]
     bar = prog.bar(len(keys), "test trials (closed loop)", "trial", cfg.progress, initial=len(keys) - len(todo))
-    for results in _imap(cfg.workers, _initargs(cfg, model_paths, params), _test_job, job_list):
-        for key, packed in results:
-            path = out_dir / key.file_name
-            save_trial(path, key, run_key, packed)
-            # the report is built from stored results only, so a resumed run's is the same
-            done[key] = load_trial(path, run_key)
-            bar.update(1)
+    with open_backend(cfg, backend) as b:
+        replaced = b.replaced
+        for _, results in _imap(b, _initargs(cfg, model_paths, params), _test_job, job_list):
+            for key, packed in results:
+                path = out_dir / key.file_name
+                save_trial(path, key, run_key, packed)
+                # the report is built from stored results only, so a resumed run's is the same
+                done[key] = load_trial(path, run_key)
+                bar.update(1)
+        timing["workers_replaced"] = timing.get("workers_replaced", 0) + b.replaced - replaced
     bar.close()
     timing["test_trials_s"] = time.perf_counter() - t0
     timing["test_trials_run"] = len(todo)
@@ -756,8 +799,9 @@ def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[in
     return {"keys": keys, "results": [done[k] for k in keys], "run_key": run_key, "skipped_damaged": problems}
 
 
-def run_protocol(cfg: RunConfig) -> Dict[str, Any]:
-    """Run every stage and write the report; returns the report dictionary."""
+def run_protocol(cfg: RunConfig, backend=None) -> Dict[str, Any]:
+    """Run every stage and write the report; returns the report dictionary.  ``backend``: an
+    open :mod:`envs.backends` backend to run the jobs on (default: the one ``cfg`` names)."""
     from envs import report as rep
 
     cfg = cfg.resolved()
@@ -768,8 +812,9 @@ def run_protocol(cfg: RunConfig) -> Dict[str, Any]:
     timing: Dict[str, float] = {}
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     model_paths, info = prepare_decoders(cfg, timing)
-    params = calibrate(cfg, info, model_paths, timing)
-    tests = run_test_trials(cfg, model_paths, params, timing)
+    with open_backend(cfg, backend) as b:  # one Ray connection for both stages
+        params = calibrate(cfg, info, model_paths, timing, b)
+        tests = run_test_trials(cfg, model_paths, params, timing, b)
     t0 = time.perf_counter()
     pt = _preshape_times(cfg)
     report = rep.build_report(cfg, tests["results"], pt, params, timing)

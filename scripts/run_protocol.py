@@ -17,7 +17,18 @@ accuracy_over_time.png, accuracy_per_phase.png, success_by_label.png, margins.pn
 calibration.png, example_1.mp4 and example_2.mp4, trials/ (one stored result per test trial;
 a rerun with the same options skips finished trials, so an interrupted run resumes) and cache/
 (EMG recordings and models, reused when made by the same code, configuration and seed).
-Same options and seed give the same report (wall times aside) for any --workers.
+Same options and seed give the same report (wall times aside) for any --workers and backend.
+
+On Ray (the [dist] extra) instead of local processes: one actor per worker, each holding its
+detector, scene and renderer; a job (all test trials of one subject and object) per task;
+results stored as they arrive; an actor that dies is replaced and its job run again (3 tries).
+
+  scripts/run_protocol.py --preset quick --out out/q --ray local      # a private Ray on this machine
+  ray start --head --num-cpus 8                                       # or a cluster (README: Ray)
+  scripts/run_protocol.py --preset paper --out /shared/paper --ray auto
+
+A run killed at any point (the driver or a worker, SIGKILL included) and started again with the
+same options resumes from the stored trials and writes the same report.
 
 Recorded sessions instead of the generators (--replay): export or import sessions into one
 folder (one file per subject and session), then
@@ -52,7 +63,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--fusion", nargs="+", default=None, choices=list(RULES),
                    help="fusion rule(s) that drive the hand; each runs every test trial closed loop (all rules are "
                         "logged and scored for accuracy either way; default paper_smoothed)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default 2), or Ray actors with --ray (default: one per CPU of the "
+                        "cluster; --ray local: one per CPU of this machine)")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run the workers as Ray actors: 'local' starts a private Ray instance on this machine "
+                        "(no dashboard, 256 MB object store), 'auto' joins the cluster `ray start` runs here (or "
+                        "RAY_ADDRESS), HOST:PORT or ray://HOST:PORT one elsewhere; every node needs this package "
+                        "and OUT on a shared file system at the same path (default: local processes)")
     p.add_argument("--seed", type=int, default=0, help="seed of subjects, trials, signals and models (default 0)")
     p.add_argument("--emg-preset", default="default", help="synthetic EMG preset (sim.emg.PRESETS; default default)")
     p.add_argument("--vision-every", type=int, default=2,
@@ -78,19 +96,21 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from envs.backends import WorkerCrashError
     from envs.protocol_run import RunConfig, run_protocol
     from envs.report import COLUMNS
 
     cfg = RunConfig(preset=args.preset, out=args.out, subjects=args.subjects,
                     objects=tuple(args.objects) if args.objects else None,
                     sessions=tuple(args.sessions) if args.sessions else None,
-                    fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed, workers=args.workers,
+                    fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed,
+                    workers=args.workers if args.workers is not None else (0 if args.ray else 2), ray=args.ray,
                     emg_preset=args.emg_preset, vision_every=args.vision_every, selection=args.selection,
                     grip_wait_s=args.grip_wait, adapt_timing=args.adapt_timing, detector=args.detector, examples=args.examples,
                     progress=not args.no_progress, replay=args.replay)
     try:
         report = run_protocol(cfg)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, ImportError, ConnectionError, WorkerCrashError) as e:
         print(f"run_protocol: error: {e}", file=sys.stderr)
         return 2
     acc = report["accuracy_per_phase"]
