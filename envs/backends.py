@@ -22,7 +22,6 @@ attempt would have given; the protocol run's are (every trial draws from its own
 
 from __future__ import annotations
 
-import collections
 import multiprocessing as mp
 import os
 import signal
@@ -65,6 +64,52 @@ def _crash_error(job_text: str, attempts: int, why: str) -> WorkerCrashError:
         f"or --workers 1 to see the error in-process; finished jobs are stored and a rerun resumes")
 
 
+class _Plan:
+    """Which pending job an idle worker gets next: one of the group it ran last (for the protocol
+    run a group is one subject and object: that worker has the scene and renderer built), else
+    the first of a group no worker is on, else the first pending (the end of a run: idle workers
+    help with the others' groups).  Counts each job's attempts."""
+
+    def __init__(self, n: int, groups: Optional[Sequence[Any]], max_attempts: int) -> None:
+        self.groups = list(groups) if groups is not None else list(range(n))
+        if len(self.groups) != n:
+            raise ValueError(f"groups: {len(self.groups)} for {n} jobs")
+        self.pending = list(range(n))
+        self.attempts = [0] * n
+        self.max_attempts = max_attempts
+        self.running: Dict[int, int] = {}  # worker -> job
+        self.last: Dict[int, Any] = {}  # worker -> group of its last job
+
+    def take(self, worker: int) -> Optional[int]:
+        if not self.pending:
+            return None
+        last = self.last.get(worker, _NONE)
+        job = next((j for j in self.pending if self.groups[j] == last), None)
+        if job is None:
+            busy = {self.groups[j] for j in self.running.values()}
+            job = next((j for j in self.pending if self.groups[j] not in busy), self.pending[0])
+        self.pending.remove(job)
+        self.attempts[job] += 1
+        self.running[worker] = job
+        self.last[worker] = self.groups[job]
+        return job
+
+    def finished(self, worker: int) -> int:
+        return self.running.pop(worker)
+
+    def lost(self, worker: int) -> Tuple[int, bool]:
+        """The job of a worker that died, back at the head of the queue; and whether it may run again."""
+        job = self.running.pop(worker)
+        self.last.pop(worker, None)
+        if self.attempts[job] >= self.max_attempts:
+            return job, False
+        self.pending.insert(0, job)
+        return job, True
+
+
+_NONE = object()
+
+
 class InProcess:
     """Every job in the calling process, in order."""
 
@@ -84,7 +129,7 @@ class InProcess:
         return {"backend": self.name, "workers": 1}
 
     def map(self, initializer: Callable, initargs: tuple, fn: Callable, jobs: Sequence[Any],
-            describe: Optional[Describe] = None) -> Iterator[Tuple[int, Any]]:
+            describe: Optional[Describe] = None, groups: Optional[Sequence[Any]] = None) -> Iterator[Tuple[int, Any]]:
         initializer(*initargs)
         for i, job in enumerate(jobs):
             yield i, fn(job)
@@ -169,30 +214,36 @@ class LocalProcesses:
         return {"backend": self.name, "workers": self.workers}
 
     def map(self, initializer: Callable, initargs: tuple, fn: Callable, jobs: Sequence[Any],
-            describe: Optional[Describe] = None) -> Iterator[Tuple[int, Any]]:
+            describe: Optional[Describe] = None, groups: Optional[Sequence[Any]] = None) -> Iterator[Tuple[int, Any]]:
+        """``(job index, fn(job))`` as jobs finish; ``groups``: a key per job (jobs of one group go to
+        the same worker where they can: :class:`_Plan`)."""
         if not jobs:
             return
         describe = describe or (lambda job: repr(job))
         ctx = mp.get_context("spawn")  # forking a process with an OpenGL context hangs
-        todo = collections.deque(range(len(jobs)))
-        attempts = [0] * len(jobs)
-        slots: List[_Slot] = []
+        plan = _Plan(len(jobs), groups, self.max_attempts)
+        slots: Dict[int, _Slot] = {}
+        ids = iter(range(1 << 62))
 
-        def give(slot: _Slot) -> None:
-            i = todo.popleft()
-            attempts[i] += 1
-            slot.job = i
-            slot.conn.send((i, fn, jobs[i]))
+        def start() -> None:
+            w = next(ids)
+            slots[w] = _Slot(ctx, initializer, initargs)
+            give(w)
+
+        def give(w: int) -> None:
+            i = plan.take(w)
+            slots[w].job = i
+            if i is not None:
+                slots[w].conn.send((i, fn, jobs[i]))
 
         try:
             for _ in range(min(self.workers, len(jobs))):
-                slots.append(_Slot(ctx, initializer, initargs))
-                give(slots[-1])
+                start()
             remaining = len(jobs)
             while remaining:
-                busy = [s for s in slots if s.job is not None]
-                ready = set(_wait_ready([s.conn for s in busy] + [s.proc.sentinel for s in busy]))
-                for slot in busy:
+                busy = {w: s for w, s in slots.items() if s.job is not None}
+                ready = set(_wait_ready([s.conn for s in busy.values()] + [s.proc.sentinel for s in busy.values()]))
+                for w, slot in busy.items():
                     if slot.conn not in ready and slot.proc.sentinel not in ready:
                         continue
                     msg = None
@@ -205,31 +256,29 @@ class LocalProcesses:
                         if slot.proc.is_alive() and slot.proc.sentinel not in ready:
                             continue
                         slot.proc.join(5.0)
-                        i, why = slot.job, _death(slot.proc.exitcode)
+                        why = _death(slot.proc.exitcode)
                         slot.conn.close()
-                        slots.remove(slot)
-                        if attempts[i] >= self.max_attempts:
-                            raise _crash_error(describe(jobs[i]), attempts[i], why)
+                        del slots[w]
+                        i, again = plan.lost(w)
+                        if not again:
+                            raise _crash_error(describe(jobs[i]), plan.attempts[i], why)
                         self.replaced += 1
-                        fresh = _Slot(ctx, initializer, initargs)
-                        slots.append(fresh)
-                        todo.appendleft(i)
-                        give(fresh)
+                        start()
                         continue
                     kind, i = msg[0], msg[1]
                     if kind in ("error", "init_error"):
                         exc, text = msg[2], msg[3]
                         raise exc from RuntimeError(f"in a worker process (pid {slot.proc.pid}):\n{text}")
+                    plan.finished(w)
                     slot.job = None
                     remaining -= 1
                     yield i, msg[2]
-                    if todo:
-                        give(slot)
+                    give(w)
         finally:
-            for s in slots:
-                if s.job is not None:  # still running a job nobody will collect
-                    s.proc.kill()
-                s.stop()
+            for slot in slots.values():
+                if slot.job is not None:  # still running a job nobody will collect
+                    slot.proc.kill()
+                slot.stop()
 
 
 # --- Ray ---------------------------------------------------------------------------------------------
@@ -324,7 +373,8 @@ class RayActors:
         return {"backend": self.name, "address": self.address, "workers": self.workers}
 
     def map(self, initializer: Callable, initargs: tuple, fn: Callable, jobs: Sequence[Any],
-            describe: Optional[Describe] = None) -> Iterator[Tuple[int, Any]]:
+            describe: Optional[Describe] = None, groups: Optional[Sequence[Any]] = None) -> Iterator[Tuple[int, Any]]:
+        """As :meth:`LocalProcesses.map`, one task per job on the actors."""
         if not jobs:
             return
         if self._ray is None:
@@ -335,50 +385,50 @@ class RayActors:
         describe = describe or (lambda job: repr(job))
         # max_restarts=0: a dead actor is replaced here, where its job and its attempts are known
         actor_cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(JobWorker)
-        todo = collections.deque(range(len(jobs)))
-        attempts = [0] * len(jobs)
-        running: Dict[Any, Tuple[Any, int]] = {}  # result ref -> (actor, job index)
-        actors: List[Any] = []
+        plan = _Plan(len(jobs), groups, self.max_attempts)
+        actors: Dict[int, Any] = {}
+        running: Dict[Any, int] = {}  # result ref -> worker
+        ids = iter(range(1 << 62))
         init_args = ray.put(initargs)
 
-        def give(actor) -> None:
-            i = todo.popleft()
-            attempts[i] += 1
-            running[actor.run.remote(fn, jobs[i])] = (actor, i)
+        def start() -> None:
+            w = next(ids)
+            actors[w] = actor_cls.remote(initializer, init_args)
+            give(w)
+
+        def give(w: int) -> None:
+            i = plan.take(w)
+            if i is not None:
+                running[actors[w].run.remote(fn, jobs[i])] = w
 
         try:
             for _ in range(min(self.workers, len(jobs))):
-                actors.append(actor_cls.remote(initializer, init_args))
-                give(actors[-1])
+                start()
             remaining = len(jobs)
             while remaining:
                 done, _ = ray.wait(list(running), num_returns=1)
-                ref = done[0]
-                actor, i = running.pop(ref)
+                w = running.pop(done[0])
                 try:
-                    result = ray.get(ref)
+                    result = ray.get(done[0])
                 except RayTaskError as e:  # the job (or the actor's initializer) raised: not retried
                     cause = getattr(e, "cause", None)
                     if isinstance(cause, BaseException):
                         raise cause from e
                     raise
                 except RayActorError as e:
-                    actors.remove(actor)
-                    ray.kill(actor, no_restart=True)
-                    if attempts[i] >= self.max_attempts:
-                        raise _crash_error(describe(jobs[i]), attempts[i], f"the Ray actor died: {e}") from None
+                    ray.kill(actors.pop(w), no_restart=True)
+                    i, again = plan.lost(w)
+                    if not again:
+                        raise _crash_error(describe(jobs[i]), plan.attempts[i], f"the Ray actor died: {e}") from None
                     self.replaced += 1
-                    fresh = actor_cls.remote(initializer, init_args)
-                    actors.append(fresh)
-                    todo.appendleft(i)
-                    give(fresh)
+                    start()
                     continue
+                i = plan.finished(w)
                 remaining -= 1
                 yield i, result
-                if todo:
-                    give(actor)
+                give(w)
         finally:
-            for actor in actors:
+            for actor in actors.values():
                 ray.kill(actor, no_restart=True)
 
 

@@ -34,10 +34,10 @@ recorded phase events (``envs.replay``).  A replay of sessions exported from the
 
 Work is spread over ``workers`` spawned processes, or over Ray actors with ``ray`` (an address,
 ``"auto"`` or ``"local"``: :mod:`envs.backends`); each worker holds one detector and one scene and
-renderer per object at a time.  A job is all test trials of one (subject, object); results are
-stored as jobs finish, a worker that dies is replaced and its job run again (bounded), and every
-trial draws from its own seeded streams, so results depend neither on the worker count nor on
-the backend nor on crashes along the way.
+renderer per object at a time.  A job is one test trial, given to the worker that ran the same
+(subject, object) last where possible; results are stored as jobs finish, a worker that dies is
+replaced and its job run again (bounded), and every trial draws from its own seeded streams, so
+results depend neither on the worker count nor on the backend nor on crashes along the way.
 """
 
 from __future__ import annotations
@@ -471,7 +471,7 @@ def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, wor
 
 
 def _test_job(job) -> List[Tuple[TrialKey, Dict[str, Any]]]:
-    """All test trials of one (subject, object) with every policy variant."""
+    """Test trials (of one subject and object) with every policy variant."""
     keys, variants = job
     cfg = _cfg()
     out = []
@@ -603,14 +603,15 @@ def open_backend(cfg: RunConfig, backend=None):
         yield b
 
 
-def _imap(backend, initargs: tuple, fn, jobs: Sequence[Any]) -> Iterable[Tuple[int, Any]]:
+def _imap(backend, initargs: tuple, fn, jobs: Sequence[Any], groups: Optional[Sequence[Any]] = None
+          ) -> Iterable[Tuple[int, Any]]:
     """``(job index, result)`` as jobs finish; a lone job of a local run runs in this process
     (spawning a worker for it would only add its start-up)."""
     from envs.backends import InProcess, LocalProcesses
 
     if isinstance(backend, LocalProcesses) and len(jobs) <= 1:
         backend = InProcess()
-    yield from backend.map(_init_worker, initargs, fn, jobs, describe=_describe_job)
+    yield from backend.map(_init_worker, initargs, fn, jobs, describe=_describe_job, groups=groups)
 
 
 def _describe_job(job) -> str:
@@ -777,14 +778,14 @@ def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[in
     for msg in problems:
         prog.write(f"run_protocol: {msg}; running that trial again")
     todo = [k for k in keys if k not in done]
-    jobs: Dict[Tuple[int, str], List[TrialKey]] = {}
-    for k in todo:
-        jobs.setdefault((k.subject, k.object_name), []).append(k)
-    job_list = [(ks, variants) for ks in jobs.values()]
+    # one job per trial (a killed worker loses one trial), grouped by (subject, object) so that a
+    # worker keeps to the scene it has built while there are other objects for the others
+    job_list = [([k], variants) for k in todo]
+    groups = [(k.subject, k.object_name) for k in todo]
     bar = prog.bar(len(keys), "test trials (closed loop)", "trial", cfg.progress, initial=len(keys) - len(todo))
     with open_backend(cfg, backend) as b:
         replaced = b.replaced
-        for _, results in _imap(b, _initargs(cfg, model_paths, params), _test_job, job_list):
+        for _, results in _imap(b, _initargs(cfg, model_paths, params), _test_job, job_list, groups):
             for key, packed in results:
                 path = out_dir / key.file_name
                 save_trial(path, key, run_key, packed)

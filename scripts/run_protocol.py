@@ -20,7 +20,7 @@ a rerun with the same options skips finished trials, so an interrupted run resum
 Same options and seed give the same report (wall times aside) for any --workers and backend.
 
 On Ray (the [dist] extra) instead of local processes: one actor per worker, each holding its
-detector, scene and renderer; a job (all test trials of one subject and object) per task;
+detector, scene and renderer; a task per test trial (a worker keeps to one object while it can);
 results stored as they arrive; an actor that dies is replaced and its job run again (3 tries).
 
   scripts/run_protocol.py --preset quick --out out/q --ray local      # a private Ray on this machine

@@ -160,3 +160,34 @@ def test_make_backend_and_bad_settings():
         bk.RayActors("local", -1)
     with pytest.raises(ValueError, match="max_attempts"):
         bk.LocalProcesses(2, max_attempts=0)
+
+
+def test_the_plan_keeps_a_worker_to_its_group_and_shares_out_the_rest():
+    # 3 groups of 3 jobs, 2 workers: each starts on a group of its own and keeps to it
+    plan = bk._Plan(9, ["a"] * 3 + ["b"] * 3 + ["c"] * 3, max_attempts=2)
+    assert (plan.take(0), plan.take(1)) == (0, 3)
+    plan.finished(0)
+    assert plan.take(0) == 1
+    plan.finished(1)
+    assert plan.take(1) == 4
+    for w, want in ((0, 2), (1, 5)):
+        plan.finished(w)
+        assert plan.take(w) == want
+    plan.finished(0)
+    assert plan.take(0) == 6  # its group is done: the next free one
+    plan.finished(1)
+    assert plan.take(1) == 7  # no free group left: it helps with "c"
+    # a lost job goes back to the head of the queue, for a fresh worker, until its attempts run out
+    job, again = plan.lost(1)
+    assert (job, again) == (7, True) and plan.pending == [7, 8]
+    assert plan.take(2) == 7
+    assert plan.lost(2) == (7, False)
+    with pytest.raises(ValueError, match="groups"):
+        bk._Plan(3, ["a"], max_attempts=1)
+
+
+def test_jobs_of_a_group_stay_on_one_worker(tmp_path):
+    jobs = [(i, str(tmp_path), 1.0) for i in range(6)]  # long against the two workers' start-up skew
+    got = dict(bk.LocalProcesses(2).map(_init, ("x",), _job, jobs, groups=["a"] * 3 + ["b"] * 3))
+    assert len({got[i][2] for i in range(3)}) == 1 and len({got[i][2] for i in range(3, 6)}) == 1
+    assert got[0][2] != got[3][2]
