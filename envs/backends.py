@@ -349,8 +349,9 @@ class RayActors:
             try:
                 if self.address == "local":
                     cpus = self.requested or len(os.sched_getaffinity(0))
+                    # its workers inherit this environment (a runtime_env would start a second set)
                     ray.init(num_cpus=cpus, include_dashboard=False, object_store_memory=self.object_store_mb << 20,
-                             configure_logging=False, log_to_driver=True, runtime_env=runtime_env)
+                             configure_logging=False, log_to_driver=True)
                 else:
                     ray.init(address=self.address, configure_logging=False, log_to_driver=True,
                              runtime_env=runtime_env)
