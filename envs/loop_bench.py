@@ -240,3 +240,34 @@ def measure_vector(env_kwargs: Dict[str, Any], workers: int, steps: int = 300, s
     finally:
         vec.close()
     return {"workers": workers, "env_steps_per_s": workers * steps / dt, "real_time_factor": workers * steps * STEP_S / dt}
+
+
+def measure_throughput(cfg, model_path: str, backend, n_trials: int = 12) -> Dict[str, Any]:
+    """Closed-loop test trials per second of one backend (``envs.backends``): the first
+    ``n_trials`` test trials of ``cfg`` (resolved), each with every policy of the protocol run,
+    as the protocol run hands them out (one job per trial, grouped by subject and object).
+
+    ``trials_per_s``: all trials over the whole wall time, worker start-up included;
+    ``steady_trials_per_s``: the trials after each worker's first, over the time from the last
+    of those first results to the last result (start-up and first-trial warm-up excluded: what
+    a long run sees).  The load average (1 min) before and after is recorded: the machine may be
+    shared."""
+    import os
+
+    from envs import protocol_run as pr
+
+    keys = pr.test_keys(cfg)[:n_trials]
+    jobs = [([k], pr.policy_names(cfg)) for k in keys]
+    groups = [(k.subject, k.object_name) for k in keys]
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    arrivals: List[float] = []
+    for _ in backend.map(pr._init_worker, pr._initargs(cfg, {0: model_path}, {}), pr._test_job, jobs, groups=groups):
+        arrivals.append(time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    workers = min(backend.workers, len(jobs))
+    first = arrivals[workers - 1] if len(arrivals) > workers else None
+    steady = (len(arrivals) - workers) / (arrivals[-1] - first) if first is not None and arrivals[-1] > first else None
+    return {"backend": backend.describe(), "trials": len(jobs), "wall_s": wall, "trials_per_s": len(jobs) / wall,
+            "first_result_s": arrivals[0], "steady_trials_per_s": steady, "workers_replaced": backend.replaced,
+            "loadavg_1min_before": load0, "loadavg_1min_after": os.getloadavg()[0]}

@@ -15,6 +15,11 @@ With --env (default on) it also times the Gymnasium environment on one core: ste
 in the raw observation mode at the default RL image size (128x72, target >= 5x real time) and at
 480x270, and in the intent mode; reset cost; and AsyncVectorEnv throughput on 1 and 2 spawned
 workers (target: 2 workers >= 1.8x one; the workers may use every CPU).
+With --throughput (default on) it runs the same closed-loop test trials (every policy of the
+protocol run) on each backend the protocol run has -- 1 local worker (in-process), 2 local
+worker processes, and 2 Ray actors on a local Ray instance with 2 CPUs (skipped when ray is not
+installed) -- and prints trials per second and the ratios to the single worker (target: Ray on
+2 CPUs >= 1.7x), with start-up included and in the steady state, and the load average.
 Timings are wall-clock; run on an idle machine.
 """
 
@@ -33,6 +38,7 @@ TARGET_FLOOR_RATIO = 0.85
 TARGET_PAPER_MIN = 60.0
 TARGET_ENV_RT = 5.0
 TARGET_VECTOR_SPEEDUP = 1.8
+TARGET_RAY_SPEEDUP = 1.7
 
 
 def parse_args(argv=None):
@@ -46,6 +52,10 @@ def parse_args(argv=None):
     p.add_argument("--cpus", type=int, default=1, help="pin to this many CPUs (0: leave alone; default 1)")
     p.add_argument("--no-env", action="store_true", help="skip the Gymnasium environment measurements")
     p.add_argument("--env-steps", type=int, default=500, help="environment steps per measurement (default 500)")
+    p.add_argument("--no-throughput", action="store_true", help="skip the backends' throughput measurements")
+    p.add_argument("--throughput-trials", type=int, default=12,
+                   help="test trials per backend in the throughput measurement (default 12)")
+    p.add_argument("--no-ray", action="store_true", help="throughput: leave Ray out")
     return p.parse_args(argv)
 
 
@@ -61,6 +71,9 @@ def main(argv=None) -> int:
 
         kw = dict(objects=["water_bottle", "die", "basket", "marker"], sessions=("cw",), worlds=4)
         vector = [lb.measure_vector(kw, w, steps=args.env_steps) for w in (1, 2)]
+    throughput = None
+    if not args.no_throughput:  # before pinning: the workers may use every CPU
+        throughput = _throughput(args, log=lambda m: print(m, file=sys.stderr))
     if args.cpus > 0:
         os.environ.setdefault("LP_NUM_THREADS", str(args.cpus))
         if hasattr(os, "sched_setaffinity"):
@@ -108,6 +121,12 @@ def main(argv=None) -> int:
             "ratio": env_res["raw_default"]["real_time_factor"] / TARGET_ENV_RT}
         res["targets"]["vector_speedup"] = {"measured": env_res["vector_speedup_2_vs_1"], "target": TARGET_VECTOR_SPEEDUP,
                                             "ratio": env_res["vector_speedup_2_vs_1"] / TARGET_VECTOR_SPEEDUP}
+    if throughput is not None:
+        res["throughput"] = throughput
+        ray_ratio = throughput.get("ratio_steady", {}).get("ray_2")
+        if ray_ratio is not None:
+            res["targets"]["ray_speedup"] = {"measured": ray_ratio, "target": TARGET_RAY_SPEEDUP,
+                                             "ratio": ray_ratio / TARGET_RAY_SPEEDUP, "basis": "steady state"}
     res["metadata"] = run_metadata(args, cpus=sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None)
     write_json(args.json, res)
     f = res["floors_ms_per_step"]
@@ -132,8 +151,50 @@ def main(argv=None) -> int:
         print("AsyncVectorEnv: " + ", ".join(f"{v['workers']} worker(s) {v['env_steps_per_s']:.0f} steps/s"
                                              for v in e["vector"])
               + f"; 2 vs 1: {e['vector_speedup_2_vs_1']:.2f}x (target {TARGET_VECTOR_SPEEDUP}x)")
+    if "throughput" in res:
+        t = res["throughput"]
+        print("closed-loop test trials per second (all policies; start-up included / steady state):")
+        for k, r in t["runs"].items():
+            steady = r["steady_trials_per_s"] or float("nan")
+            print(f"  {k:8s} {r['trials_per_s']:.3f} / {steady:.3f}   ratio {t['ratio'][k]:.2f}x / "
+                  f"{t.get('ratio_steady', {}).get(k, float('nan')):.2f}x   "
+                  f"load {r['loadavg_1min_before']:.2f} -> {r['loadavg_1min_after']:.2f}")
+        if "ray_speedup" in res["targets"]:
+            print(f"Ray on 2 CPUs vs 1 worker (steady): {res['targets']['ray_speedup']['measured']:.2f}x "
+                  f"(target {TARGET_RAY_SPEEDUP}x)")
     print(f"wrote {args.json}")
     return 0
+
+
+def _throughput(args, log) -> dict:
+    """Trials per second on 1 and 2 local workers and on Ray with 2 CPUs (envs.loop_bench)."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per worker, as the vector env
+    from envs import backends, loop_bench, protocol_run as pr
+
+    cfg = pr.RunConfig(preset="quick", out=args.cache, cache=args.cache, workers=1, vision_every=args.vision_every,
+                       detector=args.detector, progress=False).resolved()
+    paths, _ = pr.prepare_decoders(cfg, {})
+    runs = {"local_1": backends.InProcess(), "local_2": backends.LocalProcesses(2)}
+    try:
+        import ray  # noqa: F401
+        if not args.no_ray:
+            runs["ray_2"] = backends.RayActors("local", 2)
+    except ImportError:
+        log("throughput: ray is not installed (pip install -e '.[dist]'): Ray left out")
+    out = {"runs": {}, "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None}
+    for name, backend in runs.items():
+        with backend:
+            r = loop_bench.measure_throughput(cfg, paths[0], backend, args.throughput_trials)
+        out["runs"][name] = r
+        log(f"throughput {name}: {r['trials_per_s']:.3f} trials/s ({r['trials']} trials in {r['wall_s']:.1f} s), "
+            f"steady {r['steady_trials_per_s'] or float('nan'):.3f}; load {r['loadavg_1min_before']:.2f} -> "
+            f"{r['loadavg_1min_after']:.2f}")
+    base = out["runs"]["local_1"]
+    out["ratio"] = {k: r["trials_per_s"] / base["trials_per_s"] for k, r in out["runs"].items()}
+    if base["steady_trials_per_s"]:
+        out["ratio_steady"] = {k: r["steady_trials_per_s"] / base["steady_trials_per_s"]
+                               for k, r in out["runs"].items() if r["steady_trials_per_s"]}
+    return out
 
 
 if __name__ == "__main__":
