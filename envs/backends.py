@@ -46,6 +46,10 @@ class WorkerCrashError(RuntimeError):
     """A job whose worker died ``max_attempts`` times."""
 
 
+class WorkerSetupError(RuntimeError):
+    """A worker that cannot run the jobs as the driver would (e.g. a cluster node with other code)."""
+
+
 def _death(code: Optional[int]) -> str:
     if code is None:
         return "the worker vanished"

@@ -299,7 +299,11 @@ _W: Dict[str, Any] = {}
 _REPLAY: Dict[Any, Any] = {}  # the replayed sessions' plan, per process
 
 
-def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_params: Dict[int, Dict[str, Any]]) -> None:
+def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_params: Dict[int, Dict[str, Any]],
+                 sources: Optional[str] = None) -> None:
+    """A worker's state.  ``sources``: the driver's fingerprint of the code results depend on; a
+    worker (on another cluster node) running other code would store results under a key that
+    does not describe them, so it refuses."""
     import torch
 
     from intent.vision.detector import Detector
@@ -312,6 +316,12 @@ def _init_worker(cfg_dict: Dict[str, Any], model_paths: Dict[int, str], subject_
         cv2.setNumThreads(1)
     except ImportError:  # pragma: no cover
         pass
+    if sources is not None and sources != source_fingerprint(_RESULT_SOURCES):
+        from envs.backends import WorkerSetupError
+
+        raise WorkerSetupError(f"worker host {socket.gethostname()} (pid {os.getpid()}) runs other code than the driver "
+                           f"({REPO_ROOT}: the files of envs.protocol_run._RESULT_SOURCES differ); install the same "
+                           f"commit on every node")
     for path in [cfg_dict["detector"], *model_paths.values()]:
         if not Path(path).is_file():
             raise FileNotFoundError(f"{path}: not found on worker host {socket.gethostname()} (pid {os.getpid()}): "
@@ -755,7 +765,7 @@ def _initargs(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dic
         if d.get(k):
             d[k] = str(Path(d[k]).resolve())
     return (d, {str(k): str(Path(v).resolve()) for k, v in model_paths.items()},
-            {str(k): v for k, v in params.items()})
+            {str(k): v for k, v in params.items()}, source_fingerprint(_RESULT_SOURCES))
 
 
 def run_test_trials(cfg: RunConfig, model_paths: Dict[int, str], params: Dict[int, Dict[str, Any]],

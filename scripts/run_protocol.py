@@ -96,7 +96,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from envs.backends import WorkerCrashError
+    from envs.backends import WorkerCrashError, WorkerSetupError
     from envs.protocol_run import RunConfig, run_protocol
     from envs.report import COLUMNS
 
@@ -110,7 +110,7 @@ def main(argv=None) -> int:
                     progress=not args.no_progress, replay=args.replay)
     try:
         report = run_protocol(cfg)
-    except (ValueError, FileNotFoundError, ImportError, ConnectionError, WorkerCrashError) as e:
+    except (ValueError, FileNotFoundError, ImportError, ConnectionError, WorkerCrashError, WorkerSetupError) as e:
         print(f"run_protocol: error: {e}", file=sys.stderr)
         return 2
     acc = report["accuracy_per_phase"]

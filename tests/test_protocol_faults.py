@@ -201,3 +201,13 @@ def test_a_killed_driver_resumes_to_the_same_report(base, tmp_path):
     assert resumed["timing"]["stages_s"]["test_trials_run"] == 4 - stored
     assert _assert_same_trials(out, again) == 4
     assert _comparable(resumed) == _comparable(json.loads((out / "report.json").read_text()))
+
+
+def test_a_worker_that_cannot_run_the_jobs_as_the_driver_would_refuses(tmp_path):
+    from envs.backends import WorkerSetupError
+
+    with pytest.raises(WorkerSetupError, match="other code than the driver"):
+        pr._init_worker({"detector": str(pr.DEFAULT_DETECTOR)}, {}, {}, "0" * 64)
+    missing = tmp_path / "models" / "s0.skops"
+    with pytest.raises(FileNotFoundError, match=rf"{missing}: not found on worker host .*shared file system"):
+        pr._init_worker({"detector": str(pr.DEFAULT_DETECTOR)}, {"0": str(missing)}, {})
