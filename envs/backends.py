@@ -42,6 +42,15 @@ WORKER_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "LP_NUM_THREADS", "OMP_NUM_THREA
 Describe = Callable[[Any], str]
 
 
+def _one_cpu():
+    """A worker is one CPU: its BLAS and OpenMP pools get one thread (two workers with two
+    threads each on two cores only slow each other down; Ray sets OMP_NUM_THREADS=1 in its
+    workers for the same reason).  Every backend does it, so that none computes differently."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
+
+
 class WorkerCrashError(RuntimeError):
     """A job whose worker died ``max_attempts`` times."""
 
@@ -134,9 +143,10 @@ class InProcess:
 
     def map(self, initializer: Callable, initargs: tuple, fn: Callable, jobs: Sequence[Any],
             describe: Optional[Describe] = None, groups: Optional[Sequence[Any]] = None) -> Iterator[Tuple[int, Any]]:
-        initializer(*initargs)
-        for i, job in enumerate(jobs):
-            yield i, fn(job)
+        with _one_cpu():
+            initializer(*initargs)
+            for i, job in enumerate(jobs):
+                yield i, fn(job)
 
 
 # --- local processes -----------------------------------------------------------------------------
@@ -146,6 +156,7 @@ def _local_worker(conn, initializer: Callable, initargs: tuple) -> None:
     """A spawned worker: build the state, then run jobs until told to stop or the driver is gone."""
     # the driver handles Ctrl-C; a worker that dies of it mid-job would only look like a crash
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _one_cpu()
     try:
         initializer(*initargs)
     except BaseException as e:  # noqa: BLE001 -- reported to the driver, which raises it
@@ -295,6 +306,7 @@ class JobWorker:
         # an error in __init__ would reach the driver only as "actor died" (no type, retried as a
         # crash); kept, it is raised by the first job with its own type instead
         self._init_error: Optional[BaseException] = None
+        _one_cpu()
         try:
             initializer(*initargs)
         except Exception as e:  # noqa: BLE001

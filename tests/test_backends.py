@@ -39,6 +39,13 @@ def _job(arg):
     return i * i, _STATE["tag"], os.getpid()
 
 
+def _threads(_):
+    import numpy  # noqa: F401  (loads its BLAS)
+    from threadpoolctl import threadpool_info
+
+    return max(p["num_threads"] for p in threadpool_info())
+
+
 def _starts(folder):
     out = {}
     for p in Path(folder).iterdir():
@@ -191,3 +198,10 @@ def test_jobs_of_a_group_stay_on_one_worker(tmp_path):
     got = dict(bk.LocalProcesses(2).map(_init, ("x",), _job, jobs, groups=["a"] * 3 + ["b"] * 3))
     assert len({got[i][2] for i in range(3)}) == 1 and len({got[i][2] for i in range(3, 6)}) == 1
     assert got[0][2] != got[3][2]
+
+
+def test_a_worker_is_one_cpu(backend):
+    before = _threads(0)
+    assert [n for _, n in backend.map(_init, ("x",), _threads, [0, 1])] == [1, 1]
+    assert [n for _, n in bk.InProcess().map(_init, ("x",), _threads, [0])] == [1]
+    assert _threads(0) == before  # in-process, the limit lasts as long as the jobs
