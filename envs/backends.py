@@ -172,17 +172,28 @@ def _local_worker(conn, initializer: Callable, initargs: tuple) -> None:
         i, fn, job = msg
         try:
             result = fn(job)
-            conn.send(("ok", i, result))
         except BaseException as e:  # noqa: BLE001
+            _send_error(conn, "error", i, e)
+            continue
+        try:
+            conn.send(("ok", i, result))
+        except OSError:  # the driver died while the job ran
+            return
+        except Exception as e:  # noqa: BLE001 -- the result does not pickle
             _send_error(conn, "error", i, e)
 
 
 def _send_error(conn, kind: str, i: int, e: BaseException) -> None:
     text = traceback.format_exc()
     try:
-        conn.send((kind, i, e, text))
-    except Exception:  # the exception itself does not pickle: send its text
-        conn.send((kind, i, RuntimeError(f"{type(e).__name__}: {e}"), text))
+        try:
+            conn.send((kind, i, e, text))
+        except OSError:
+            raise
+        except Exception:  # the exception itself does not pickle: send its text
+            conn.send((kind, i, RuntimeError(f"{type(e).__name__}: {e}"), text))
+    except OSError:  # the driver is gone: nobody to tell
+        pass
 
 
 class _Slot:
@@ -378,7 +389,8 @@ class RayActors:
         cpus = int(ray.cluster_resources().get("CPU", 0))
         if cpus < 1:
             raise RuntimeError(f"--ray {self.address}: the cluster has no CPUs to run actors on")
-        self.workers = self.requested or cpus
+        # an actor takes one CPU: more actors than CPUs would wait, with their jobs, for ever
+        self.workers = min(self.requested, cpus) if self.requested else cpus
 
     def __exit__(self, *exc) -> None:
         if self._started:
@@ -397,7 +409,7 @@ class RayActors:
         if self._ray is None:
             self._connect()
         ray = self._ray
-        from ray.exceptions import RayActorError, RayTaskError
+        from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
 
         describe = describe or (lambda job: repr(job))
         # max_restarts=0: a dead actor is replaced here, where its job and its attempts are known
@@ -432,7 +444,7 @@ class RayActors:
                     if isinstance(cause, BaseException):
                         raise cause from e
                     raise
-                except RayActorError as e:
+                except (RayActorError, ObjectLostError) as e:  # the actor's process or node died
                     ray.kill(actors.pop(w), no_restart=True)
                     i, again = plan.lost(w)
                     if not again:
