@@ -340,6 +340,19 @@ def _import_ray():
     return ray
 
 
+def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """A ``HOST:PORT`` or ``ray://HOST:PORT`` address that accepts a TCP connection, else
+    ConnectionError ("auto" and other forms are left to Ray)."""
+    hostport = address.split("://", 1)[1] if "://" in address else address
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise ConnectionError(f"nothing answers at {hostport} ({e})") from None
+
+
 class RayActors:
     """One Ray actor per worker.  ``address``: ``"local"`` (start a private instance on this
     machine with ``workers`` CPUs, no dashboard, a small object store), ``"auto"`` (the cluster a
@@ -380,6 +393,7 @@ class RayActors:
                     ray.init(num_cpus=cpus, include_dashboard=False, object_store_memory=self.object_store_mb << 20,
                              configure_logging=False, log_to_driver=True)
                 else:
+                    _check_reachable(self.address)  # ray.init retries an unreachable address for minutes
                     ray.init(address=self.address, configure_logging=False, log_to_driver=True,
                              runtime_env=runtime_env)
             except ConnectionError as e:
