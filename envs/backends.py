@@ -358,7 +358,9 @@ class RayActors:
     machine with ``workers`` CPUs, no dashboard, a small object store), ``"auto"`` (the cluster a
     ``ray start`` left running here, or ``RAY_ADDRESS``) or a cluster address.  ``workers`` 0:
     one actor per CPU of the cluster.  Every node needs this package installed and the run's
-    files (detector, ``OUT/cache``) at the driver's paths (README: a Ray cluster)."""
+    files (detector, ``OUT/cache``) at the driver's paths (README: a Ray cluster).  Where this
+    process has called ``ray.init`` already, that connection is used (and left open) whatever
+    ``address`` says."""
 
     name = "ray"
 

@@ -206,14 +206,3 @@ def test_a_worker_is_one_cpu(backend):
     assert [n for _, n in bk.InProcess().map(_init, ("x",), _threads, [0])] == [1]
     assert _threads(0) == before  # in-process, the limit lasts as long as the jobs
 
-
-def test_ray_at_an_address_where_nothing_answers_is_a_clear_error(tmp_path):
-    pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[dist]')")
-    import socket
-
-    with socket.socket() as s:  # a port nobody listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    with bk.RayActors(f"127.0.0.1:{port}", 2) as b:
-        with pytest.raises(ConnectionError, match=rf"--ray 127.0.0.1:{port}: no Ray cluster there .*ray start --head"):
-            list(b.map(_init, ("x",), _job, [(0, str(tmp_path), 0.0)]))

@@ -211,3 +211,21 @@ def test_a_worker_that_cannot_run_the_jobs_as_the_driver_would_refuses(tmp_path)
     missing = tmp_path / "models" / "s0.skops"
     with pytest.raises(FileNotFoundError, match=rf"{missing}: not found on worker host .*shared file system"):
         pr._init_worker({"detector": str(pr.DEFAULT_DETECTOR)}, {"0": str(missing)}, {})
+
+
+def test_ray_at_an_address_where_nothing_answers_is_a_clear_error(tmp_path):
+    pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[dist]')")
+    import socket
+
+    import ray
+
+    from envs.backends import RayActors
+
+    assert not ray.is_initialized()  # else the backend would use the running instance
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with RayActors(f"127.0.0.1:{port}", 2) as b:
+        with pytest.raises(ConnectionError, match=rf"--ray 127.0.0.1:{port}: no Ray cluster there .*ray start --head"):
+            list(b.map(print, (), print, [0]))
