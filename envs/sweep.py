@@ -2,7 +2,7 @@
 (``scripts/sweep.py``; factors in :mod:`envs.artifacts`).
 
 Every level is a full protocol run (``envs.protocol_run``) into ``OUT/levels/<i>_<level>/``,
-resumable like any run.  Decoders train on clean training trials once for the whole sweep (the
+resumable like any run, all on one backend (local worker processes or Ray actors, started once).  Decoders train on clean training trials once for the whole sweep (the
 levels share ``OUT/cache``; severity 0 is the clean run itself), unless ``train_under``: then
 each level trains under its own artifact, in its own cache.
 
@@ -94,15 +94,18 @@ def run_sweep(factor: str, levels: Sequence[float], base: RunConfig, out: Path, 
     base = dataclasses.replace(base, out=str(out / "levels" / "base"), cache=str(out / "cache"),
                                artifacts={}, artifacts_in_training=False).resolved()
     reports, runs = [], []
-    for i, level in enumerate(levels):
-        if on_level is not None:
-            on_level(i, level)
-        d = level_dir(out, i, level)
-        cfg = dataclasses.replace(base, out=str(d), artifacts={factor: level},
-                                  artifacts_in_training=train_under,
-                                  cache=str(d / "cache") if train_under and level > 0 else base.cache)
-        reports.append(run_protocol(cfg))
-        runs.append({"level": level, "out": str(d), "report": str(d / "report.json")})
+    from envs.backends import make_backend
+
+    with make_backend(base.workers, base.ray) as backend:  # one set of workers (or Ray actors) for every level
+        for i, level in enumerate(levels):
+            if on_level is not None:
+                on_level(i, level)
+            d = level_dir(out, i, level)
+            cfg = dataclasses.replace(base, out=str(d), artifacts={factor: level},
+                                      artifacts_in_training=train_under,
+                                      cache=str(d / "cache") if train_under and level > 0 else base.cache)
+            reports.append(run_protocol(cfg, backend))
+            runs.append({"level": level, "out": str(d), "report": str(d / "report.json")})
     result = summarize(factor, levels, reports, train_under)
     result.update(config=base.to_dict(), seeds={"seed": base.seed}, runs=runs, metadata=run_metadata(argv))
     out.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ reach accuracy, and the fused accuracy there.
   scripts/sweep.py --factor occlusion --levels 0 0.25 0.5 0.75 1 --out out/sweep_occlusion
   scripts/sweep.py --factor electrode_shift --levels 0 0.5 1 1.5 2 --fusion paper_smoothed bayes_filter \\
       --out out/sweep_shift
+  scripts/sweep.py --factor fatigue --levels 0 0.5 1 2 --preset paper --ray auto --out out/sweep_fatigue
 
 Factors (severity, envs/artifacts.py): electrode_shift (cm), fatigue (1 = -20 % median frequency
 at full fatigue), motion_artifacts (1 = ~150 uV transients), emg_noise (uV RMS added),
@@ -50,7 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", nargs="+", default=None, help="catalog object names (default: the preset's)")
     p.add_argument("--sessions", nargs="+", default=None, choices=["cw", "ccw"], help="sessions (default: both)")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default 2), or Ray actors with --ray (default: one per cluster CPU)")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run the trials on Ray actors: 'local' (a private instance here), 'auto' (the cluster "
+                        "`ray start` runs) or HOST:PORT; see run_protocol.py --help (default: local processes)")
     p.add_argument("--detector", default=None, help="detector checkpoint (default assets/models/detector.pt)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
@@ -64,16 +69,19 @@ def main(argv: Optional[List[str]] = None) -> int:
     base = RunConfig(preset=args.preset, out=args.out, subjects=args.subjects,
                      objects=tuple(args.objects) if args.objects else None,
                      sessions=tuple(args.sessions) if args.sessions else None,
-                     fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed, workers=args.workers,
+                     fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed,
+                     workers=args.workers if args.workers is not None else (0 if args.ray else 2), ray=args.ray,
                      detector=args.detector, examples=0, progress=not args.no_progress)
 
     def announce(i: int, level: float) -> None:
         print(f"\n== {args.factor} = {level:g} ({i + 1} of {len(args.levels)}) ==", file=sys.stderr, flush=True)
 
+    from envs.backends import WorkerCrashError, WorkerSetupError
+
     try:
         result = run_sweep(args.factor, args.levels, base, Path(args.out), args.train_under, on_level=announce,
                            argv=args)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, OSError, ImportError, WorkerCrashError, WorkerSetupError) as e:
         print(f"sweep: error: {e}", file=sys.stderr)
         return 2
     print(f"\nreach accuracy (%) vs {args.factor} ({result['unit']}): " + " ".join(f"{x:g}" for x in result["levels"]))

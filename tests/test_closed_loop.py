@@ -259,7 +259,9 @@ def test_sweep_level_zero_is_the_clean_run_and_vision_factors_leave_the_emg_alon
     r1 = json.loads((level_dir(sweep_out, 1, 1.0) / "report.json").read_text())
     assert r0["timing"]["stages_s"]["test_trials_run"] == 0  # every clean result reused: same key
     assert r1["timing"]["stages_s"]["test_trials_run"] == 4
-    a, b = _comparable(report), _comparable(r0)
+    clean = json.loads((out / "report.json").read_text())  # as stored (with its checksum), like r0
+    a, b = _comparable(clean), _comparable(r0)
+    a.pop("checksum"), b.pop("checksum")
     for r in (a, b):
         r.pop("examples"), r["config"].pop("examples")
     assert a == b
