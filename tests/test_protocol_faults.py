@@ -30,7 +30,7 @@ TIMING_FIELDS = ("wall", "step_latency_ms")  # per trial: wall-clock, differ bet
 def _comparable(report):
     """The report without wall times, run metadata and where and how it ran."""
     r = json.loads(json.dumps(report))
-    for k in ("metadata", "timing"):
+    for k in ("metadata", "timing", "checksum"):  # the stored report's checksum covers its paths and times too
         r.pop(k, None)
     for k in ("out", "cache", "workers", "ray"):
         r["config"].pop(k, None)
