@@ -678,6 +678,10 @@ def _read_meta(src: str, topic: Optional[str], msgs: List[Any]) -> Optional[Dict
         if not intact:
             raise _err(src, topic, "checksum missing or does not match the metadata: the bag was changed or damaged",
                        "checksum")
+    counts = meta.get("counts", {})
+    if not isinstance(counts, dict) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                                               for v in counts.values()):
+        raise _err(src, topic, f"counts must be a mapping of non-negative message counts, got {counts!r:.80}", "counts")
     return meta
 
 

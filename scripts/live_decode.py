@@ -66,7 +66,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    import math
+
+    if args.n_estimators < 1:
+        parser.error(f"--n-estimators must be >= 1, got {args.n_estimators}")
+    for name, value, positive in (("--resolve-timeout", args.resolve_timeout, True),
+                                  ("--idle-timeout", args.idle_timeout, True), ("--duration", args.duration, True),
+                                  ("--wait-for-subscriber", args.wait_for_subscriber, False)):
+        if value is not None and (not math.isfinite(value) or value < 0 or (positive and value == 0)):
+            parser.error(f"{name} must be a finite number {'> 0' if positive else '>= 0'}, got {value}")
     try:
         if args.model:
             from intent.emg.classifier import load_model
@@ -86,9 +96,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         if not args.no_vision:
             from envs.protocol_run import DEFAULT_DETECTOR
 
+            from intent.vision.detector import Detector
+
             detector = str(args.detector or DEFAULT_DETECTOR)
             if not Path(detector).is_file():
                 raise ValueError(f"{detector}: detector checkpoint not found (--detector PATH, or --no-vision)")
+            Detector.load(detector)  # a damaged checkpoint is named here, before any stream is opened
             if args.detector_executor == "thread":
                 import torch
 

@@ -36,7 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    import math
+
+    for name, value, low in (("--speed", args.speed, 0.0), ("--chunk-ms", args.chunk_ms, 0.0),
+                             ("--max-gap", args.max_gap, 0.0), ("--wait", args.wait, None)):
+        if value is not None and (not math.isfinite(value) or (low is not None and value <= low) or value < 0):
+            parser.error(f"{name} must be a finite number {'> 0' if low is not None else '>= 0'}, got {value}")
     try:
         session = read_session(args.session)
         if args.trials:

@@ -108,6 +108,29 @@ def _scripts(d: Path):
                           "--replay": set(paths[:3]), "--detector": set(paths[:4]),
                           "--examples": NEVER_INT | {"-1"}, "--out": {str(d / "garbage.bin")}},
                          {"envs.protocol_run.prepare_decoders": _reached}),
+        "stream_session": ([paths[3], "--speed", "8"],
+                           {"SESSION": paths[:3] + [paths[4]], "--speed": BAD_FLOAT, "--max-gap": BAD_FLOAT,
+                            "--chunk-ms": BAD_FLOAT, "--wait": BAD_FLOAT, "--trials": BAD_INT + ["99"]},
+                           {"SESSION": set(paths[:3]) | {paths[4]},
+                            "--speed": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "0", "1e400"},
+                            "--chunk-ms": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "0", "1e400"},
+                            "--max-gap": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "0", "1e400"},
+                            "--wait": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "1e400"},
+                            "--trials": NEVER_INT | {"99"}},
+                           {"envs.live.publish_session": _reached}),
+        "live_decode": (["--train-from", paths[3], "--no-vision", "--duration", "1"],
+                        {"--train-from": paths[:3] + [paths[4]], "--n-estimators": BAD_INT,
+                         "--resolve-timeout": BAD_FLOAT, "--idle-timeout": BAD_FLOAT, "--duration": BAD_FLOAT,
+                         "--wait-for-subscriber": BAD_FLOAT, "--rule": ["bogus", "reliability"],
+                         "--selection": ["bogus"], "--vision-sync": ["bogus"]},
+                        {"--train-from": set(paths[:3]) | {paths[4]}, "--n-estimators": NEVER_INT | {"-1", "0"},
+                         "--resolve-timeout": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "0", "1e400"},
+                         "--idle-timeout": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "0", "1e400"},
+                         "--duration": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "0", "1e400"},
+                         "--wait-for-subscriber": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "1e400"},
+                         "--rule": {"bogus", "reliability"}, "--selection": {"bogus"}, "--vision-sync": {"bogus"}},
+                        {"envs.decoders.train_on_session": lambda *a, **k: object(),
+                         "envs.live.run_live_decoder": _reached}),
     }
 
 
@@ -159,7 +182,7 @@ def check_clean(name, option, value, status, stderr, must_refuse):
 
 
 @pytest.mark.parametrize("name", ["import_emg", "import_session", "export_session", "segment", "evaluate_emg",
-                                  "run_protocol"])
+                                  "run_protocol", "stream_session", "live_decode"])
 @given(data=st.data())
 def test_fuzz_cli_arguments(name, inputs, monkeypatch, data):
     base, bad, must, patches = _scripts(inputs)[name]
