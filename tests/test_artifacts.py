@@ -124,3 +124,20 @@ def test_lighting_dims_and_warms_the_image(world_mid_trial):
     assert lum[0] > lum[1] > lum[2] and lum[2] < 0.6 * lum[0]
     warmth = [m[0] / m[2] for m in means]  # red over blue
     assert warmth[0] < warmth[1] < warmth[2]
+
+
+def test_training_stages_see_the_artifacts_only_when_asked(tmp_path):
+    from envs.protocol_run import RunConfig
+
+    kw = dict(preset="tiny", out=str(tmp_path / "run"))
+    clean = RunConfig(**kw).resolved()
+    c = RunConfig(artifacts={"fatigue": 1.0, "occlusion": 0.0}, **kw).resolved()
+    assert c.artifacts == {"fatigue": 1.0}
+    assert c.levels(training=False) == {"fatigue": 1.0} and c.levels(training=True) == {}
+    # decoders and calibration are those of the clean run; the test trials are not
+    assert c.training_config().result_key() == clean.result_key() != c.result_key()
+    u = RunConfig(artifacts={"fatigue": 1.0}, artifacts_in_training=True, **kw).resolved()
+    assert u.levels(training=True) == {"fatigue": 1.0}
+    assert u.training_config().result_key() not in (clean.result_key(), c.result_key())
+    with pytest.raises(ValueError, match="unknown factor"):
+        RunConfig(artifacts={"rain": 1.0}, **kw).resolved()
