@@ -170,8 +170,9 @@ SWEEP_SINGLE = ("emg_grasp_label", "vision")
 SWEEP_FUSED = ("fusion", "fusion_smoothed", "missing_aware", "reliability", "bayes_filter")
 
 
-def _curve(ax, x, ys, **kw):
-    y = np.array([np.nan if v is None else 100.0 * v for v in ys], float)
+def _curve(ax, x, ys, scale: float = 100.0, **kw):
+    """``ys`` (None where undefined) against ``x``, times ``scale`` (fractions as percent)."""
+    y = np.array([np.nan if v is None else scale * v for v in ys], float)
     ax.plot(x, y, marker="o", **kw)
 
 
@@ -195,10 +196,7 @@ def sweep_headline(sweep: Dict[str, Any], path: Path) -> Path:
     ax.legend(fontsize=7, loc="lower left")
     for ax, key, ylabel in ((axes[1], "success", "grasp success (%)"), (axes[2], "margin_ms", "median margin (ms)")):
         for i, (v, ys) in enumerate(sweep[key].items()):
-            if key == "success":
-                _curve(ax, x, ys, label=v, color=f"C{i}")
-            else:
-                ax.plot(x, [np.nan if m is None else m for m in ys], marker="o", label=v, color=f"C{i}")
+            _curve(ax, x, ys, 100.0 if key == "success" else 1.0, label=v, color=f"C{i}")
         ax.set(xlabel=f"{sweep['factor']} ({sweep['unit']})", ylabel=ylabel)
         ax.legend(fontsize=7)
     axes[1].set_ylim(0, 102)

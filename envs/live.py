@@ -51,7 +51,6 @@ the chunk holding the window's last sample to the moment the decision was pushed
 from __future__ import annotations
 
 import base64
-import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -64,7 +63,7 @@ import numpy as np
 from envs.controller import ControllerConfig, ProstheticController
 from envs.policy import SELECTIONS, Intent, frame_evidence
 from intent.emg.stream import StreamingDecoder
-from intent.fusion import UNIFORM, Evidence, make_rule
+from intent.fusion import Evidence, make_rule
 from intent.sessions import Session
 
 DECISION_STREAM = "graspfusion_decisions"
@@ -153,13 +152,17 @@ def publish_session(session: Session, speed: float = 1.0, chunk_s: float = 0.032
         emg_out.wait_for_consumers(wait_for_consumers_s)
     clocks = session_clocks(session, max_gap_s)
     emg_rel, gaze_rel, ev_rel, frame_rel = clocks["emg"], clocks["gaze"], clocks["events"], clocks["frames"]
-    n_g = len(gaze_rel)
     markers = [f"{k}|trial={int(i)}" for k, i in zip(session.event_kind, session.event_trial)]
     start_lsl = pylsl.local_clock()
     start_wall = time.perf_counter()
     stats = PublishStats()
-    end = float(max(emg_rel[-1], gaze_rel[-1] if n_g else 0.0, ev_rel[-1] if len(ev_rel) else 0.0,
-                    frame_rel[-1] if len(frame_rel) else 0.0))
+    end = max(float(t[-1]) for t in clocks.values() if len(t))
+
+    def wait_until(t_session: float) -> None:
+        lag = start_wall + t_session / speed - time.perf_counter()
+        if lag > 0:
+            time.sleep(lag)
+
     ie = ig = im = jf = 0
     t_pub = 0.0
     while t_pub <= end + chunk_s:
@@ -167,18 +170,13 @@ def publish_session(session: Session, speed: float = 1.0, chunk_s: float = 0.032
             break
         # a camera delivers each frame when it is taken, not with the amplifier's buffers
         if frame_out is not None and jf < len(frame_rel) and frame_rel[jf] < t_pub + chunk_s:
-            lag = start_wall + frame_rel[jf] / speed - time.perf_counter()
-            if lag > 0:
-                time.sleep(lag)
+            wait_until(frame_rel[jf])
             frame_out.push_sample([base64.b64encode(session.frame(jf)).decode("ascii")], start_lsl + frame_rel[jf])
             stats.frames += 1
             jf += 1
             continue
         t_pub += chunk_s
-        # a buffer goes out when its last sample has been taken, not before
-        lag = start_wall + t_pub / speed - time.perf_counter()
-        if lag > 0:
-            time.sleep(lag)
+        wait_until(t_pub)  # a buffer goes out when its last sample has been taken, not before
         # gaze before the EMG of the same period (module doc)
         if gaze_out is not None:
             jg = int(np.searchsorted(gaze_rel, t_pub, side="left"))
@@ -264,6 +262,25 @@ def _detect(detector, data):
     return detector.detect(image), (image.shape[1], image.shape[0])
 
 
+def live_detector(path, executor: Optional[str] = "process", hint: str = ""):
+    """The ``detector`` argument of :func:`run_live_decoder` for ``executor``, checked now (a
+    damaged checkpoint is named before any stream is opened): the path for "process" (the
+    detector's process loads it), else the loaded detector with torch at one thread, so a core
+    stays with the EMG decoding and the streams (process-wide: for command-line tools).  ``hint``
+    ends the not-found message (how to name another)."""
+    from intent.vision.detector import Detector
+
+    if not Path(path).is_file():
+        raise ValueError(f"{path}: detector checkpoint not found{hint}")
+    detector = Detector.load(path)
+    if executor == "process":
+        return str(path)
+    import torch
+
+    torch.set_num_threads(1)
+    return detector
+
+
 _WORKER: Dict[str, Any] = {}
 
 
@@ -281,8 +298,9 @@ def _worker_detect(data):
 class LiveVision:
     """Head-camera frames and gaze samples in, the vision evidence of a decision time out, on the
     streams' stamps (module doc): ``push_gaze`` / ``push_frame`` as they arrive, ``at(t)`` for the
-    decision stamped ``t`` (decisions in stamp order).  ``threaded``: detect in a thread beside
-    the caller (live) or when first needed (an offline pass); the evidence is the same."""
+    decision stamped ``t`` (decisions in stamp order).  ``executor`` (``EXECUTORS``): detect in a
+    thread or a process beside the caller (live) or when first needed (None: an offline pass);
+    the evidence is the same."""
 
     def __init__(self, detector, selection: str = "paper", latency_s: float = 0.030, max_age_s: float = 0.25,
                  executor: Optional[str] = "thread", detector_threads: int = 1, sync: str = "wait") -> None:
@@ -324,10 +342,6 @@ class LiveVision:
         self.frames_dropped = 0  # undecodable frames (skipped: the evidence stays the previous frame's)
         self.wait_ms: List[float] = []  # per decision that had to wait for a detection (sync "wait")
         self.late = 0  # decisions that went ahead without a due frame still being detected (sync "latest")
-
-    @property
-    def gaze_watermark(self) -> float:
-        return float(self._gaze_t[-1]) if len(self._gaze_t) else -np.inf
 
     @property
     def frame_watermark(self) -> float:
@@ -519,13 +533,18 @@ def _gaze_columns(info) -> Tuple[int, int, int]:
                      f"{', '.join(GAZE_CHANNELS)} (Pupil Capture's LSL relay names)")
 
 
+def _open_inlet(pylsl, info, timeout_s: float):
+    inlet = pylsl.StreamInlet(info, max_buflen=30, processing_flags=0)
+    inlet.open_stream(timeout=timeout_s)
+    return inlet
+
+
 class _Inlet:
     """An inlet with the stamp of its latest sample and the spacing of its samples, so the
     decoder can tell whether a sample it needs is still on its way (a jitter buffer)."""
 
     def __init__(self, pylsl, info, timeout_s: float) -> None:
-        self.inlet = pylsl.StreamInlet(info, max_buflen=30, processing_flags=0)
-        self.inlet.open_stream(timeout=timeout_s)
+        self.inlet = _open_inlet(pylsl, info, timeout_s)
         self.last = -np.inf
         self.period = 1.0 / info.nominal_srate() if info.nominal_srate() > 0 else None
         self._gaps: deque = deque(maxlen=16)
@@ -580,8 +599,8 @@ def run_live_decoder(emg_model, rule: str = "missing_aware", controller: Control
         raise RuntimeError(f"no EMG stream ({'name ' + emg_name if emg_name else 'type EMG'}) found on the network "
                            f"within {resolve_timeout_s} s")
     info = streams[0]
-    fs = StreamingDecoder(emg_model).config.fs
-    n_channels = StreamingDecoder(emg_model).config.n_channels
+    dec = LiveDecoder(emg_model, rule, controller)
+    fs, n_channels = dec.decoder.config.fs, dec.n_channels
     if info.channel_count() != n_channels:
         raise ValueError(f"EMG stream {info.name()!r} has {info.channel_count()} channels, the model {n_channels}")
     if abs(info.nominal_srate() - fs) > 1e-6:
@@ -595,14 +614,13 @@ def run_live_decoder(emg_model, rule: str = "missing_aware", controller: Control
             gaze_info = _resolve_companion(pylsl, "Gaze", gaze_name, info, timeout)
     vision = None
     if frames_info is not None:
-        vision = LiveVision(detector, selection, vision_latency_s, vision_max_age_s, executor=detector_executor,
-                            sync=vision_sync)
+        vision = dec.vision = LiveVision(detector, selection, vision_latency_s, vision_max_age_s,
+                                         executor=detector_executor, sync=vision_sync)
     gaze_cols = _gaze_columns(gaze_info) if gaze_info is not None else None
-    dec = LiveDecoder(emg_model, rule, controller, vision)
     # the camera and gaze inlets first: a publisher that waits for its EMG receiver starts then
     frames_in = _Inlet(pylsl, frames_info, resolve_timeout_s) if frames_info is not None else None
     gaze_in = _Inlet(pylsl, gaze_info, resolve_timeout_s) if gaze_info is not None else None
-    emg_in = _Inlet(pylsl, info, resolve_timeout_s)
+    emg_in = _open_inlet(pylsl, info, resolve_timeout_s)
     stats = LiveStats(vision=vision is not None)
 
     def take_gaze(timeout: float = 0.0) -> None:
@@ -652,7 +670,7 @@ def run_live_decoder(emg_model, rule: str = "missing_aware", controller: Control
                 break
             # min_samples=1: return as soon as samples are there (pylsl's default waits for the
             # timeout or max_samples, which would hold every chunk back by up to the timeout)
-            chunk, stamps = emg_in.inlet.pull_chunk(timeout=0.05, max_samples=4096, min_samples=1, as_numpy=True)
+            chunk, stamps = emg_in.pull_chunk(timeout=0.05, max_samples=4096, min_samples=1, as_numpy=True)
             if len(stamps) == 0:
                 if now - last_data > idle_timeout_s:
                     break

@@ -36,10 +36,9 @@ class World:
             return self.gaze
         from sim.gaze import GazeSynth
 
-        key = repr(config)
-        if key not in self._gazes:
-            self._gazes[key] = GazeSynth(self.scene, config)
-        return self._gazes[key]
+        if config not in self._gazes:  # GazeConfig is frozen: hashable by value
+            self._gazes[config] = GazeSynth(self.scene, config)
+        return self._gazes[config]
 
     @property
     def renderer(self):

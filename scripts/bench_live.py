@@ -58,16 +58,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     model = train_on_session(session, DecoderSettings(), seed=args.seed)
     detector = None
     if args.vision:
+        from envs.live import live_detector
         from envs.protocol_run import DEFAULT_DETECTOR
 
-        detector = str(args.detector or DEFAULT_DETECTOR)
-        if args.detector_executor == "thread":
-            import torch
-
-            from intent.vision.detector import Detector
-
-            torch.set_num_threads(1)  # one core for the detector, one for the EMG decoder and the streams
-            detector = Detector.load(detector)
+        detector = live_detector(args.detector or DEFAULT_DETECTOR, args.detector_executor)
     prefix = f"gfbench_{uuid.uuid4().hex[:8]}"
     with tempfile.TemporaryDirectory() as tmp:
         path = write_session(Path(tmp) / "session.npz", session)

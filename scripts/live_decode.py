@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import List, Optional
 
 import _common  # noqa: F401  (paths, headless GL)
@@ -90,25 +89,14 @@ def main(argv: Optional[List[str]] = None) -> int:
             session = read_session(args.train_from)
             print(f"training on the training trials of {args.train_from} ...", file=sys.stderr)
             model = train_on_session(session, DecoderSettings(forest=ForestParams(n_estimators=args.n_estimators)))
-        from envs.live import run_live_decoder
+        from envs.live import live_detector, run_live_decoder
 
         detector = None
         if not args.no_vision:
             from envs.protocol_run import DEFAULT_DETECTOR
 
-            from intent.vision.detector import Detector
-
-            detector = str(args.detector or DEFAULT_DETECTOR)
-            if not Path(detector).is_file():
-                raise ValueError(f"{detector}: detector checkpoint not found (--detector PATH, or --no-vision)")
-            Detector.load(detector)  # a damaged checkpoint is named here, before any stream is opened
-            if args.detector_executor == "thread":
-                import torch
-
-                from intent.vision.detector import Detector
-
-                torch.set_num_threads(1)  # a core stays with the EMG decoding and the streams
-                detector = Detector.load(detector)
+            detector = live_detector(args.detector or DEFAULT_DETECTOR, args.detector_executor,
+                                     " (--detector PATH, or --no-vision)")
         stats = run_live_decoder(model, args.rule, emg_name=args.emg_name, resolve_timeout_s=args.resolve_timeout,
                                  idle_timeout_s=args.idle_timeout, max_duration_s=args.duration,
                                  wait_for_subscriber_s=args.wait_for_subscriber, detector=detector,

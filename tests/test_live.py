@@ -74,10 +74,10 @@ def test_live_decoder_rejects_a_stream_it_cannot_decode(session_and_model):
         run_live_decoder(model, emg_name="gf_nobody_publishes_this", resolve_timeout_s=0.5)
 
 
-def test_stream_and_live_decode_scripts(session_and_model, tmp_path):
-    """The two scripts as a user runs them: stream_session.py in its own process publishes a
-    session file, live_decode.py decodes it and publishes decisions, which a third party
-    (this test) receives over LSL and compares with the offline decoder."""
+def _scripts_over_lsl(tmp_path, session, model, prefix, decode_args, speed, wait):
+    """stream_session.py in its own process publishes ``session``; live_decode.py (in a thread
+    here) decodes it with ``model`` and ``decode_args``; this test receives the decisions over
+    LSL as a third party.  Returns (decision rows, live_decode's JSON report)."""
     import json
     import subprocess
     import sys
@@ -87,23 +87,21 @@ def test_stream_and_live_decode_scripts(session_and_model, tmp_path):
     from intent.emg.classifier import save_model
     from intent.sessions import write_session
 
-    s, model = session_and_model
-    session_file = write_session(tmp_path / "s.npz", s.subset([0]))
+    session_file = write_session(tmp_path / "s.npz", session)
     save_model(model, tmp_path / "m.skops")
-    prefix = f"gfcli_{uuid.uuid4().hex[:8]}"
     got = {}
 
     def decode():
-        got["rc"] = load_script("live_decode").main(["--model", str(tmp_path / "m.skops"), "--emg-name",
-                                                     f"{prefix}_emg", "--idle-timeout", "1.5",
-                                                     "--wait-for-subscriber", "15", "--no-vision",
-                                                     "--json", str(tmp_path / "live.json")])
+        got["rc"] = load_script("live_decode").main(
+            ["--model", str(tmp_path / "m.skops"), "--emg-name", f"{prefix}_emg", "--idle-timeout", "1.5",
+             "--wait-for-subscriber", str(wait), "--json", str(tmp_path / "live.json"), *decode_args])
 
     th = threading.Thread(target=decode, daemon=True)
     th.start()
-    pub = subprocess.Popen([sys.executable, str(SCRIPTS / "stream_session.py"), str(session_file), "--speed", "4",
-                            "--prefix", prefix, "--wait", "15"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    decisions = pylsl.resolve_byprop("name", "graspfusion_decisions", timeout=15)
+    pub = subprocess.Popen([sys.executable, str(SCRIPTS / "stream_session.py"), str(session_file), "--speed",
+                            str(speed), "--prefix", prefix, "--wait", str(wait)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    decisions = pylsl.resolve_byprop("name", "graspfusion_decisions", timeout=wait)
     assert decisions, "live_decode published no decision stream"
     inlet = pylsl.StreamInlet(decisions[0])
     inlet.open_stream(timeout=5)
@@ -111,15 +109,23 @@ def test_stream_and_live_decode_scripts(session_and_model, tmp_path):
     while th.is_alive() or inlet.samples_available():
         chunk, _ = inlet.pull_chunk(timeout=0.2)
         rows += chunk
-    out, err = pub.communicate(timeout=30)
+    out, err = pub.communicate(timeout=60)
     assert pub.returncode == 0, err.decode()
     assert got["rc"] == 0
-    report = json.loads((tmp_path / "live.json").read_text())
+    return np.array(rows), json.loads((tmp_path / "live.json").read_text())
+
+
+def test_stream_and_live_decode_scripts(session_and_model, tmp_path):
+    """The two scripts as a user runs them: stream_session.py in its own process publishes a
+    session file, live_decode.py decodes it and publishes decisions, which a third party
+    (this test) receives over LSL and compares with the offline decoder."""
+    s, model = session_and_model
     live = s.subset([0])
+    rows, report = _scripts_over_lsl(tmp_path, live, model, f"gfcli_{uuid.uuid4().hex[:8]}", ["--no-vision"],
+                                     speed=4, wait=15)
     ends, _, g_off, p_off = decode_offline(model, live.emg)
     assert report["decisions"] == len(ends) and report["emg_samples"] == len(live.emg)
     assert report["latency_ms"]["n"] == len(ends) and report["latency_ms"]["p99"] is not None
-    rows = np.array(rows)
     assert len(rows) == len(ends)  # subscribed before the decoding started: every decision arrives
     np.testing.assert_allclose(rows[:, :14], g_off, atol=1e-9)
     np.testing.assert_allclose(rows[:, 14:18], p_off, atol=1e-9)
@@ -284,48 +290,16 @@ def test_stream_and_live_decode_scripts_with_the_head_camera(camera_session, tmp
     """stream_session.py (its own process) publishes a session with frames; live_decode.py runs
     the detector in a process of its own and waits for due frames: its decisions, received here
     over LSL, equal the offline pass."""
-    import json
-    import subprocess
-    import sys
-
-    from test_emg_dataset import SCRIPTS, load_script
-
     from envs.live import DECISION_CHANNELS, decode_session
-    from intent.emg.classifier import save_model
-    from intent.sessions import write_session
 
     s, model, detector = camera_session
     one = s.subset([0])
-    session_file = write_session(tmp_path / "s.npz", one)
-    save_model(model, tmp_path / "m.skops")
     prefix = f"gfcamcli_{uuid.uuid4().hex[:8]}"
-    got = {}
-
-    def decode():
-        got["rc"] = load_script("live_decode").main([
-            "--model", str(tmp_path / "m.skops"), "--emg-name", f"{prefix}_emg", "--frames-name", f"{prefix}_frames",
-            "--gaze-name", f"{prefix}_gaze", "--vision-sync", "wait", "--idle-timeout", "1.5",
-            "--wait-for-subscriber", "20", "--json", str(tmp_path / "live.json")])
-
-    th = threading.Thread(target=decode, daemon=True)
-    th.start()
-    pub = subprocess.Popen([sys.executable, str(SCRIPTS / "stream_session.py"), str(session_file), "--speed", "2",
-                            "--prefix", prefix, "--wait", "30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    decisions = pylsl.resolve_byprop("name", "graspfusion_decisions", timeout=20)
-    assert decisions, "live_decode published no decision stream"
-    inlet = pylsl.StreamInlet(decisions[0])
-    inlet.open_stream(timeout=5)
-    rows = []
-    while th.is_alive() or inlet.samples_available():
-        chunk, _ = inlet.pull_chunk(timeout=0.2)
-        rows += chunk
-    out, err = pub.communicate(timeout=60)
-    assert pub.returncode == 0, err.decode()
-    assert got["rc"] == 0
-    report = json.loads((tmp_path / "live.json").read_text())
+    rows, report = _scripts_over_lsl(tmp_path, one, model, prefix,
+                                     ["--frames-name", f"{prefix}_frames", "--gaze-name", f"{prefix}_gaze",
+                                      "--vision-sync", "wait"], speed=2, wait=30)
     assert report["vision"] and report["frames"] == one.n_frames and report["frames_dropped"] == 0
     ref = np.array([d.sample() for d in decode_session(one, model, detector=detector)])
-    rows = np.array(rows)
     assert rows.shape == ref.shape and rows.shape[1] == len(DECISION_CHANNELS)
     np.testing.assert_allclose(rows, ref, atol=1e-6)
     assert (rows[:, DECISION_CHANNELS.index("vision_missing")] == 0).sum() > len(rows) // 3
