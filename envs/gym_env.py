@@ -379,11 +379,7 @@ class ProstheticGraspEnv(gym.Env):
         scene = self._world.scene
         person = Subject.from_seed(self.protocol_seed, s)
         world = self._world
-        from envs.artifacts import gaze_config, scene_decorator
-        from sim.gaze import GazeConfig
-
-        world.decorate = scene_decorator(self.artifacts, scene, spec.name)
-        gaze = world.gaze_for(gaze_config(GazeConfig(), self.artifacts) if self.artifacts else None)
+        gaze = world.use_artifacts(self.artifacts)
         frame = (lambda: world.render((480, 270))) if self.obs_mode == "intent" else None  # the detector's size
         if self._replay is not None:
             from envs.replay import ReplaySensors, replay_setup

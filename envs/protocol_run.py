@@ -61,7 +61,7 @@ from envs.closed_loop import ClosedLoopResult, run_closed_loop
 from envs.controller import ControllerConfig
 from envs.policy import (SELECTIONS, DecoderPolicy, GroundTruthTimingPolicy, Latencies, OracleLabelPolicy,
                          TimedCommand, TrialTruth)
-from envs.artifacts import check_artifacts, check_replayable, emg_config, gaze_config, scene_decorator
+from envs.artifacts import check_artifacts, check_replayable, emg_config
 from envs.sources import REPO_ROOT, source_fingerprint
 from envs.world import World, WorldCache
 from intent.fileio import file_sha256 as _sha256
@@ -483,7 +483,6 @@ def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, wor
     """One trial with one policy (used by workers and for the example videos); ``training``: a
     training trial (calibration), which sees the artifacts only with ``artifacts_in_training``."""
     from envs.sensors import TrialSensors
-    from sim.gaze import GazeConfig
     from sim.protocol import Subject
     from sim.trial import TrialStepper, setup_trial
 
@@ -491,8 +490,7 @@ def run_one(cfg: RunConfig, key: TrialKey, variant, model, detector, params, wor
     subject = Subject.from_seed(cfg.seed, key.subject)
     policy = variant if not isinstance(variant, str) else make_policy(variant, cfg, model, detector, params)
     levels = cfg.levels(training)
-    world.decorate = scene_decorator(levels, world.scene, key.object_name)
-    gaze = world.gaze_for(gaze_config(GazeConfig(), levels) if levels else None)
+    gaze = world.use_artifacts(levels)
     frame = world.render if policy.needs_frames else None
     if cfg.replay:
         from envs.replay import ReplaySensors, replay_setup

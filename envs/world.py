@@ -30,6 +30,15 @@ class World:
         #: what the camera sees changed (``sim.render.Renderer.render``'s ``decorate``), or None
         self.decorate = None
 
+    def use_artifacts(self, levels):
+        """Draw the vision factors of ``levels`` (``envs.artifacts``) from now on and return the
+        gaze generator with its gaze factors (the default one when there are none)."""
+        from envs.artifacts import gaze_config, scene_decorator
+        from sim.gaze import GazeConfig
+
+        self.decorate = scene_decorator(levels, self.scene, self.name)
+        return self.gaze_for(gaze_config(GazeConfig(), levels) if levels else None)
+
     def gaze_for(self, config):
         """The scene's gaze generator with ``config`` (a ``sim.gaze.GazeConfig``; None: the default)."""
         if config is None:
