@@ -77,17 +77,28 @@ def test_fuzz_recording_bytes(recording_file, folder, data):
     expect_clean("recording info bytes", lambda: read_info(path), (RecordingError,), path)
 
 
+def _draw_damage(data, arrays):
+    """Damaged fields of an .npz's arrays, their checksum sometimes recomputed over the damage
+    (forged: then the field checks must catch it): (arrays, how, field, forged)."""
+    bad, how, name = data.draw(damaged_fields(arrays))
+    forged = data.draw(st.booleans())
+    if forged and "checksum" in bad:
+        bad["checksum"] = np.str_(checksum(bad))
+    return bad, how, name, forged
+
+
+def _same_but_checksum(a, b) -> bool:
+    return equal_arrays({k: v for k, v in a.items() if k != "checksum"},
+                        {k: v for k, v in b.items() if k != "checksum"})
+
+
 @given(data=st.data())
 def test_fuzz_recording_fields(recording_file, folder, data):
     arrays = read_arrays(recording_file)
-    bad, how, name = data.draw(damaged_fields(arrays))
-    forge = data.draw(st.booleans())  # a checksum recomputed over the damage: the field checks must catch it
-    if forge and "checksum" in bad:
-        bad["checksum"] = np.str_(checksum(bad))
+    bad, how, name, forge = _draw_damage(data, arrays)
     path = folder / "rec_fields.npz"
     write_arrays(path, bad)
-    unchanged = equal_arrays({k: v for k, v in bad.items() if k != "checksum"},
-                             {k: v for k, v in arrays.items() if k != "checksum"})
+    unchanged = _same_but_checksum(bad, arrays)
     err = expect_clean("recording fields", lambda: read_recording(path), (RecordingError,), path,
                        field=name if how == "delete" and name not in ("format_version", "phase", "kind", "checksum")
                        and forge else None,
@@ -117,14 +128,10 @@ def test_fuzz_session_bytes(session_file, folder, data):
 def test_fuzz_session_fields(session_file, folder, data):
     s, good = session_file
     arrays = read_arrays(good)
-    bad, how, name = data.draw(damaged_fields(arrays))
-    forge = data.draw(st.booleans())
-    if forge and "checksum" in bad:
-        bad["checksum"] = np.str_(checksum(bad))
+    bad, how, name, forge = _draw_damage(data, arrays)
     path = folder / "session_fields.npz"
     write_arrays(path, bad)
-    unchanged = equal_arrays({k: v for k, v in bad.items() if k != "checksum"},
-                             {k: v for k, v in arrays.items() if k != "checksum"})
+    unchanged = _same_but_checksum(bad, arrays)
     err = expect_clean("session fields", lambda: read_session(path), (SessionError,), path,
                        may_load=forge or unchanged)
     if err is not None:
@@ -246,9 +253,7 @@ def test_fuzz_frame_set(frame_set_file, folder, data):
         same = lambda fs: _frame_fields(fs) == good  # noqa: E731
     else:
         arrays = read_arrays(frame_set_file)
-        bad, how, name = data.draw(damaged_fields(arrays))
-        if data.draw(st.booleans()) and "checksum" in bad:
-            bad["checksum"] = np.str_(checksum(bad))
+        bad, how, name, forge = _draw_damage(data, arrays)
         write_arrays(path, bad)
         same = None
     expect_clean("frame set", lambda: FrameSet.load(path), (FrameSetError,), path, same=same)
