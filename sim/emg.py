@@ -544,7 +544,7 @@ def _render_units(subj: SubjectEmg, act: np.ndarray, rng: np.random.Generator,
     t = np.arange(n) / cfg.fs
     w = np.array([mu.fatigue_weight for mu in MUSCLE_TABLE])
     grid, exc = excitation_grid(t, act, n / cfg.fs)
-    exc = np.clip(exc * (1.0 + FATIGUE_DRIVE_RISE * fatigue_level * w), 0.0, MAX_EXCITATION)
+    exc = np.clip(subj.pool.excitation(exc) * (1.0 + FATIGUE_DRIVE_RISE * fatigue_level * w), 0.0, MAX_EXCITATION)
     sig = subj.unit_signal(grid, exc, spikes, 0, 1.0 - FATIGUE_CV_DROP * fatigue_level * w)
     y = sig.block(0, n)
     y = y + subj.floor_uv * rng.standard_normal(y.shape)
@@ -666,7 +666,7 @@ class TrialEmgStream:
             self.cv_scale = 1.0 - FATIGUE_CV_DROP * fat * w
             drive = 1.0 + FATIGUE_DRIVE_RISE * fat * w
             grid, exc = excitation_grid(t_m, act_m, n_pad / cfg.fs)
-            self._units = subj.unit_signal(grid, np.clip(exc * drive, 0.0, MAX_EXCITATION),
+            self._units = subj.unit_signal(grid, np.clip(subj.pool.excitation(exc) * drive, 0.0, MAX_EXCITATION),
                                            rng_for(subj.seed, "emg", TAG_SPIKES, *key), self.session_index,
                                            self.cv_scale)
         self._acq_zi = np.zeros((len(subj.acq_sos), 2, C))

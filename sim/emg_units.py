@@ -4,7 +4,7 @@ Per muscle a pool of motor units (Fuglevand, Winter and Patla 1993, J Neurophysi
 
 * ``n`` units (hand 60, forearm 60-90, arm 120: fewer than anatomical counts, e.g. about 120 in
   FDI (Feinstein et al. 1955) and several hundred in biceps; chosen with the volume conductor
-  below so that the kurtosis falls with level as measured in real recordings: with 100-200
+  below (before the drive map and the fibre-end waves below were added) so that the kurtosis falls with level as measured in real recordings: with 100-200
   units per muscle the kurtosis at 10-20 % MVC is 0.6-1.0 instead of above 1); recruitment
   thresholds spread
   exponentially (range 30) from ``limit / 30`` to ``limit`` of the maximal excitation, where the
@@ -21,11 +21,18 @@ Per muscle a pool of motor units (Fuglevand, Winter and Patla 1993, J Neurophysi
   4.8 m/s with its size (Andreassen and Arendt-Nielsen 1987).
 
 The muscle's activation (fraction of MVC, ``sim.emg_model.trial_activation``: unchanged in
-meaning) is the pool's excitation, the normalised drive that sets recruitment and rates;
-fatigue raises it (the drive needed for the same force, up to +25 %).  With action potentials
-that grow little with unit size (depth matters more at the surface), the RMS grows
-sub-linearly with the activation: about as its square root above 5 % (the noise model is
-linear), steeper near recruitment onset; see README "Synthetic EMG physiology".
+meaning: the EMG amplitude as a fraction of the MVC amplitude, as in the noise model) sets the
+pool's excitation, the normalised drive behind recruitment and rates, through the pool's own
+amplitude curve (:meth:`MotorUnitPool.excitation`): the excitation whose expected RMS at the
+belly electrode is that fraction of the MVC RMS.  Without it the amplitude would grow about as
+the square root of the excitation (many small, early-recruited units whose action potentials
+are nearly as large at the surface as the late ones'): 10 % excitation would record 25-40 % of
+the MVC amplitude, reach and return would look like the grasp, and the phase segmentation
+(GGS) that labels the training data would fail (measured: boundary error 850 ms against
+120 ms).  Measured surface EMG grows quasi-linearly with force in hand muscles (Lawrence and
+De Luca 1983, J Appl Physiol 54:1653).  Fatigue raises the excitation (the drive needed for
+the same force, up to +25 %).  The amplitude still grows sub-linearly with the number of active
+units (independent trains add in power, not amplitude: Day and Hulliger 2001).
 
 Action potentials (a volume-conductor approximation).  A unit sits at a depth and a position
 across its muscle (uniform over an elliptic cross-section below a subject-specific skin and fat
@@ -33,24 +40,34 @@ layer).  Its monopolar surface potential is a triphasic wave travelling along th
 modelled as a Ricker wavelet whose *spatial* width grows with the distance ``R`` from the unit to
 the electrode, ``W = sqrt(lambda^2 + (kappa R)^2)`` (the tissue between acts as a spatial low-pass
 filter whose width scales with the distance; lambda = 0.5 cm: the length of the depolarised zone),
-and whose amplitude falls as ``1 / (1 + (R / R0)^2)^q + eps exp(-R / 2.5 cm)`` (R0 = 0.5 cm,
-q = 3: steep, the detection volume of a bipolar pair is about a centimetre; eps = 0.003: a far
-field that decays slowly, the crosstalk of distant muscles).  In time the width
-is ``W / CV``.  Each channel is a bipolar pair along the fibres (inter-electrode distance 2 cm on
+and whose amplitude falls as ``1 / (1 + (R / R0)^2)^q`` (R0 = 0.5 cm, q = 3: steep, the
+detection volume of a bipolar pair is about a centimetre).  In time the width is ``W / CV``.
+When the action potential reaches the fibre end (half the fibre region's length from the
+innervation zone, ``L / CV`` after the spike) it is extinguished and leaves a non-propagating
+wave that every electrode of the segment sees at the same instant (a Ricker of spatial width
+1 cm, i.e. ``1 cm / CV`` in time, so fatigue stretches it like the rest), with an amplitude of
+``eps exp(-R / 3 cm)`` (eps = 0.02 of the propagating wave's right under an electrode):
+negligible next to a unit's own near field but decaying slowly, so neighbouring electrodes
+share it.  That shared wave is what crosstalk between surface electrodes mostly is (Dimitrova,
+Dimitrov and Nikitin 2002, J Electromyogr Kinesiol 12:235; Farina, Merletti, Indino,
+Nazzaro and Pozzo 2002, Muscle Nerve 26:681); its size sets the correlation of neighbouring
+channels (README "Synthetic EMG physiology": 0.2-0.3 at 2-4 cm on the forearm, falling with
+distance).  Each channel is a bipolar pair along the fibres (inter-electrode distance 2 cm on
 the forearm and arm: the SENIAM recommendation, Hermens et al. 2000; 1 cm on the small hand
 muscles): the second contact sees the wave ``d / CV`` later, and the recording is the
 difference.  Electrodes on another segment (hand, forearm, upper arm) see nothing of a unit.
 
 Hence, from geometry alone: crosstalk (neighbouring muscles' units are farther, so smaller and
-wider), spectra (median frequency set by widths, CV and the bipolar spacing), and fatigue: a
-lower CV stretches every action potential in time by the same factor, ``s(t) -> s(t cv1 / cv0)``,
+wider, and their fibre-end waves shared), spectra (median frequency set by widths, CV and the
+bipolar spacing), and fatigue: a lower CV stretches every action potential in time by the same factor, ``s(t) -> s(t cv1 / cv0)``,
 so every spectrum is compressed, ``S(f) -> S(f cv0 / cv1)``, and the median frequency falls by
 the fraction CV falls (Lindstrom and Magnusson 1977; Arendt-Nielsen and Mills 1985).  Fatigue 1
 lowers CV by 20 % times the muscle's fatigue weight, as the noise model lowers its spectrum.
 
 Amplitude: the pool's gain per muscle is set so that the electrode over the muscle's belly sees
 the subject's ``mvc_uv`` RMS at full activation (the same calibration as the noise model), from
-the expected variance ``sum_u rate_u * energy_u`` of the spike trains.
+the expected variance ``sum_u rate_u * energy_u`` of the spike trains (``unit_energy``: the
+bipolar wave, the fibre-end wave and their overlap, in closed form).
 
 Computation (vectorised): spike times per unit come from integrating each unit's rate over the
 activation's time grid (phase targets ``1 + cv z`` per interval, one ``searchsorted`` over all
@@ -58,7 +75,8 @@ units), sampled on the EMG sample grid.  Every unit-electrode action potential i
 wavelet of a width between two of a fixed log-spaced set of widths (linear weights between the
 two), so a block of EMG is the sparse sum of weighted impulses (``np.bincount``) convolved, per
 width, with that width's wavelet (one FFT per block); the delayed second contact is a second,
-negative impulse at a fractional delay (linear weights between two samples).  Blocks carry the
+negative impulse at a fractional delay (linear weights between two samples), the fibre-end
+wave an impulse at a whole-sample delay.  Blocks carry the
 convolution tails over, so the stream is the same for any chunking.
 """
 
@@ -92,8 +110,9 @@ LAMBDA_CM = 0.5  # spatial width of a unit right under the electrode
 KAPPA = 1.0  # width growth per cm of distance
 R0_CM = 0.5  # amplitude fall-off distance (about the contacts' radius)
 AMPLITUDE_POWER = 3.0  # amplitude ~ 1 / (1 + (R/R0)^2) ** this
-FAR_FIELD = 0.003  # far-field share at zero distance (crosstalk that decays slowly)
-FAR_FIELD_CM = 2.5  # its decay length
+END_EFFECT = 0.02  # the fibre-end potential's amplitude at zero distance (of a near wave's at zero)
+END_EFFECT_CM = 3.0  # its decay length
+END_EFFECT_WIDTH_CM = 1.0  # its spatial width (the extinguishing action potential's length): 2.5 ms at 4 m/s
 MIN_RELATIVE_AMPLITUDE = 2e-3  # unit-electrode pairs weaker than this (of the nearest) are left out
 
 # per muscle: units, recruitment limit, half-depth of the cross-section (cm), extra depth below
@@ -130,6 +149,11 @@ class MotorUnitPool:
     half_len_cm: np.ndarray  # half-length of the fibre region
     ied_cm: np.ndarray  # inter-electrode distance of the electrodes over this muscle
     segment: np.ndarray  # int index into SEGMENTS
+    #: the activation -> excitation map (:meth:`excitation`): per muscle, the expected RMS at the
+    #: belly electrode (fraction of the muscle's MVC RMS) ``drive_rms (N_MUSCLES, G)`` at the
+    #: excitations ``drive_grid (G,)``; set by :func:`draw_pool`
+    drive_grid: Optional[np.ndarray] = None
+    drive_rms: Optional[np.ndarray] = None
 
     @property
     def n_units(self) -> int:
@@ -142,6 +166,21 @@ class MotorUnitPool:
         e = excitation[..., self.muscle[u]]
         r = MIN_RATE_HZ + self.gain_hz[u] * (e - self.threshold[u])
         return np.where(e >= self.threshold[u], np.minimum(r, self.peak_hz[u]), 0.0)
+
+    def excitation(self, activation: np.ndarray) -> np.ndarray:
+        """The pool's excitation ``(..., N_MUSCLES)`` for a muscle activation (fraction of MVC)
+        ``(..., N_MUSCLES)``: the excitation whose expected RMS at the muscle's belly electrode is
+        that fraction of the MVC RMS, so that the amplitude is linear in the activation as in the
+        noise model (and quasi-linear in force as measured, Lawrence and De Luca 1983).  The
+        pool's RMS grows with its excitation much faster than linearly near recruitment onset
+        (many small units recruited early) and slower later: driven by the activation itself, 10 %
+        MVC would record 25-40 % of the MVC amplitude and every phase of a grasp would look
+        alike."""
+        a = np.asarray(activation, dtype=np.float64)
+        out = np.empty_like(a)
+        for m in range(a.shape[-1]):
+            out[..., m] = np.interp(a[..., m], self.drive_rms[m], self.drive_grid)
+        return out
 
 
 SEGMENTS: Tuple[str, ...] = ("hand", "forearm", "arm")
@@ -181,19 +220,31 @@ def draw_pool(rng: np.random.Generator, mvc_uv: np.ndarray) -> MotorUnitPool:
         cols["half_len_cm"].append(np.full(n, half_len))
         cols["ied_cm"].append(np.full(n, ied))
         cols["segment"].append(np.full(n, SEGMENTS.index(mu.segment)))
-    pool = MotorUnitPool(**{k: np.concatenate(v) for k, v in cols.items()})
+    pool = MotorUnitPool(**{k: np.concatenate(v) for k, v in cols.items() if v})
     pool.muscle = pool.muscle.astype(np.int64)
     pool.segment = pool.segment.astype(np.int64)
     # calibration: expected variance at full activation at the belly electrode
     belly = tuple(Electrode(mu.segment, mu.u, mu.v) for mu in MUSCLE_TABLE)
-    amp, width, _ = unit_geometry(pool, belly)
+    amp, width, dist = unit_geometry(pool, belly)
     rate = pool.rates(np.ones(N_MUSCLES))
+    energies = []
     for m in range(N_MUSCLES):
         u = np.flatnonzero(pool.muscle == m)
-        w_t = width[m, u] / (100.0 * pool.cv_m_s[u])
-        d_t = pool.ied_cm[u] / (100.0 * pool.cv_m_s[u])
-        energy = amp[m, u] ** 2 * bipolar_ricker_energy(w_t, d_t)
+        cv = 100.0 * pool.cv_m_s[u]
+        energy = unit_energy(amp[m, u], width[m, u] / cv, pool.ied_cm[u] / cv,
+                             pool.size[u] * end_effect_gain(dist[m, u]), END_EFFECT_WIDTH_CM / cv, pool.half_len_cm[u] / cv)
         pool.size[u] *= mvc_uv[m] / math.sqrt(float(np.sum(rate[u] * energy)))
+        energies.append(energy / float(np.sum(rate[u] * energy)))
+    # expected RMS (fraction of MVC) against excitation: piecewise linear in the rates between the
+    # thresholds, a step of 8 Hz x energy at each (the grid holds both sides of every threshold)
+    grid = np.unique(np.concatenate([np.linspace(0.0, 1.0, 1001), pool.threshold,
+                                     np.nextafter(pool.threshold, 0.0)]))
+    pool.drive_grid = grid
+    pool.drive_rms = np.empty((N_MUSCLES, len(grid)))
+    for m in range(N_MUSCLES):
+        u = np.flatnonzero(pool.muscle == m)
+        r = pool.rates(np.repeat(grid[:, None], N_MUSCLES, axis=1), u)  # (G, units of m)
+        pool.drive_rms[m] = np.sqrt(np.maximum.accumulate(r @ energies[m]))
     return pool
 
 
@@ -216,14 +267,42 @@ def unit_geometry(pool: MotorUnitPool, electrodes: Sequence[Electrode]) -> Tuple
 
 
 def distance_gain(r: np.ndarray) -> np.ndarray:
-    """Amplitude of a unit's action potential at distance ``r`` (cm) relative to right under the
-    electrode: the propagating wave's near field plus a slowly decaying far field."""
-    return (1.0 + (r / R0_CM) ** 2) ** -AMPLITUDE_POWER + FAR_FIELD * np.exp(-r / FAR_FIELD_CM)
+    """Amplitude of a unit's propagating action potential at distance ``r`` (cm) relative to right
+    under the electrode."""
+    return (1.0 + (r / R0_CM) ** 2) ** -AMPLITUDE_POWER
+
+
+def end_effect_gain(r: np.ndarray) -> np.ndarray:
+    """Amplitude of a unit's fibre-end (non-propagating) potential at distance ``r`` (cm), relative
+    to its propagating wave right under an electrode: small, but it decays slowly and reaches
+    every electrode of the segment at the same instant, so it is what neighbouring electrodes
+    share (crosstalk is mostly this component: Dimitrova et al. 2002, Farina et al. 2002)."""
+    return END_EFFECT * np.exp(-np.asarray(r, dtype=np.float64) / END_EFFECT_CM)
 
 
 def ricker(t: np.ndarray, w: np.ndarray) -> np.ndarray:
     x2 = (t / w) ** 2
     return (1.0 - x2) * np.exp(-0.5 * x2)
+
+
+def ricker_cross(a: np.ndarray, b: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """``integral r(t / a) r((t - tau) / b) dt`` for Ricker wavelets of widths ``a`` and ``b``:
+    ``r(x) = -g''(x)`` for the Gaussian ``g``, so this is ``a^2 b^2`` times the fourth derivative of
+    the Gaussians' cross-correlation, ``sqrt(2 pi) a^3 b^3 / s^5 (y^4 - 6 y^2 + 3) exp(-y^2 / 2)``
+    with ``s^2 = a^2 + b^2``, ``y = tau / s``."""
+    a, b, tau = (np.asarray(v, dtype=np.float64) for v in (a, b, tau))
+    s = np.sqrt(a * a + b * b)
+    y = tau / s
+    return math.sqrt(2.0 * math.pi) * a ** 3 * b ** 3 / s ** 5 * (y ** 4 - 6.0 * y ** 2 + 3.0) * np.exp(-0.5 * y * y)
+
+
+def unit_energy(a_near: np.ndarray, w: np.ndarray, delay: np.ndarray, a_end: np.ndarray, w_end: np.ndarray,
+                end_delay: np.ndarray) -> np.ndarray:
+    """Energy of one action potential at an electrode: the bipolar propagating wave
+    ``a_near (r(t / w) - r((t - delay) / w))`` plus the fibre-end wave ``a_end r((t - end_delay) / w_end)``."""
+    cross = ricker_cross(w, w_end, end_delay) - ricker_cross(w, w_end, end_delay - delay)
+    return (a_near ** 2 * bipolar_ricker_energy(w, delay) + a_end ** 2 * ricker_cross(w_end, w_end, 0.0)
+            + 2.0 * a_near * a_end * cross)
 
 
 def bipolar_ricker_energy(w: np.ndarray, delay: np.ndarray) -> np.ndarray:
@@ -243,6 +322,14 @@ def width_basis(fs: float) -> Tuple[np.ndarray, np.ndarray, int]:
     centre = int(math.ceil(4.5 * widths[-1] * fs))
     t = (np.arange(2 * centre + 1) - centre) / fs
     return widths, ricker(t[:, None], widths[None, :]), centre
+
+
+def _width_bins(w: np.ndarray, widths: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """``(j, weight of j + 1)``: each width ``w`` (s) between basis widths ``j`` and ``j + 1``
+    (log-linear weights)."""
+    wf = np.clip(np.log(w / widths[0]) / math.log(_WIDTH_RATIO), 0.0, len(widths) - 1 - 1e-9)
+    j = np.floor(wf).astype(np.int64)
+    return j, wf - j
 
 
 # --- spike trains -------------------------------------------------------------------------------
@@ -316,25 +403,31 @@ class UnitSignal:
         units = np.asarray(units, dtype=np.int64)
         cv = 100.0 * pool.cv_m_s[units] * cv_scale[pool.muscle[units]]  # cm/s
         A = amp[:, units]  # (C, U')
+        F = pool.size[units][None, :] * end_effect_gain(geometry[2][:, units])  # fibre-end waves (0 across segments)
         # leave out pairs too weak to matter (relative to the unit's strongest electrode view)
-        strongest = A.max(axis=0, initial=0.0)
-        pair_c, pair_u = np.nonzero((A > MIN_RELATIVE_AMPLITUDE * np.maximum(strongest, 1e-300)) & (A > 0))
+        strongest = np.maximum(A.max(axis=0, initial=0.0), F.max(axis=0, initial=0.0))
+        floor = MIN_RELATIVE_AMPLITUDE * np.maximum(strongest, 1e-300)
+        pair_c, pair_u = np.nonzero(((A > floor) & (A > 0)) | ((F > floor) & (F > 0)))
         order = np.lexsort((pair_c, pair_u))
         pair_c, pair_u = pair_c[order], pair_u[order]
-        w = wsp[pair_c, units[pair_u]] / cv[pair_u]  # temporal width (s)
-        wf = np.clip(np.log(w / widths[0]) / math.log(_WIDTH_RATIO), 0.0, J - 1 - 1e-9)
-        j = np.floor(wf).astype(np.int64)
-        alpha = wf - j
+        j, alpha = _width_bins(wsp[pair_c, units[pair_u]] / cv[pair_u], widths)  # temporal width (s)
         delay = pool.ied_cm[units[pair_u]] / cv[pair_u] * self.fs  # samples
         d_int = np.floor(delay).astype(np.int64)
         beta = delay - d_int
         a = A[pair_c, pair_u]
-        self._max_delay = int(d_int.max(initial=0)) + 1
-        # per pair: 6 impulses (width bins j, j+1; the second contact at two samples)
-        self._p_sample = np.stack([np.zeros_like(d_int)] * 2 + [d_int] * 2 + [d_int + 1] * 2, axis=1)
-        self._p_col = np.stack([pair_c * J + j, pair_c * J + j + 1] * 3, axis=1)
+        # the fibre-end wave, when the action potential reaches the fibre end: the same instant at
+        # every electrode (whole samples: one shared delay keeps them aligned)
+        je, gamma = _width_bins(END_EFFECT_WIDTH_CM / cv[pair_u], widths)
+        e_int = np.round(pool.half_len_cm[units[pair_u]] / cv[pair_u] * self.fs).astype(np.int64)
+        f = F[pair_c, pair_u]
+        self._max_delay = int(max(d_int.max(initial=0) + 1, e_int.max(initial=0)))
+        # per pair: 8 impulses (width bins j, j+1; the second contact at two samples; the fibre end
+        # in its two width bins)
+        self._p_sample = np.stack([np.zeros_like(d_int)] * 2 + [d_int] * 2 + [d_int + 1] * 2 + [e_int] * 2, axis=1)
+        self._p_col = np.stack([pair_c * J + j, pair_c * J + j + 1] * 3 + [pair_c * J + je, pair_c * J + je + 1],
+                               axis=1)
         self._p_w = np.stack([a * (1 - alpha), a * alpha, -a * (1 - alpha) * (1 - beta), -a * alpha * (1 - beta),
-                              -a * (1 - alpha) * beta, -a * alpha * beta], axis=1)
+                              -a * (1 - alpha) * beta, -a * alpha * beta, f * (1 - gamma), f * gamma], axis=1)
         # keep only the (channel, width) columns some pair reaches, numbered compactly in channel order
         used = np.zeros(C * J, dtype=bool)
         used[self._p_col.ravel()] = True

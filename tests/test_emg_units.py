@@ -102,8 +102,54 @@ def test_volume_conductor_amplitude_falls_and_width_grows_with_distance(pool):
         order = np.argsort(dist[:, k])
         assert np.all(np.diff(amp[order, k]) <= 0) and np.all(np.diff(width[order, k]) >= 0)
     assert np.all(amp[~on] == 0)
-    g = eu.distance_gain(np.array([0.0, 0.5, 1.0, 2.0, 4.0]))
-    assert g[0] == pytest.approx(1.0 + eu.FAR_FIELD) and np.all(np.diff(g) < 0)
+    r = np.array([0.0, 0.5, 1.0, 2.0, 4.0])
+    g, e = eu.distance_gain(r), eu.end_effect_gain(r)
+    assert g[0] == pytest.approx(1.0) and np.all(np.diff(g) < 0)
+    # the fibre-end wave is small under the electrode but decays slowly: it dominates far away
+    assert e[0] == pytest.approx(eu.END_EFFECT) and np.all(np.diff(e) < 0)
+    assert e[0] < 0.1 * g[0] and e[-1] > 10 * g[-1]
+
+
+def test_ricker_cross_and_unit_energy_closed_forms_match_numerical_integration():
+    t = np.linspace(-0.06, 0.06, 240001)
+    dt = t[1] - t[0]
+    for a, b, tau in ((0.001, 0.0025, 0.0), (0.002, 0.0025, 0.004), (0.0007, 0.003, -0.002)):
+        num = np.sum(eu.ricker(t, a) * eu.ricker(t - tau, b)) * dt
+        assert float(eu.ricker_cross(a, b, tau)) == pytest.approx(num, rel=1e-4, abs=1e-12)
+    for an, w, d, ae, we, de in ((1.0, 0.002, 0.005, 0.3, 0.0025, 0.0125), (0.5, 0.001, 0.0025, 2.0, 0.0025, 0.003)):
+        s = an * (eu.ricker(t, w) - eu.ricker(t - d, w)) + ae * eu.ricker(t - de, we)
+        assert float(eu.unit_energy(an, w, d, ae, we, de)) == pytest.approx(np.sum(s * s) * dt, rel=1e-4)
+
+
+def test_excitation_map_makes_the_expected_amplitude_linear_in_activation(pool):
+    """The pool's drive for an activation is the excitation whose expected RMS at the belly
+    electrode (the rate-weighted sum of action-potential energies, computed here directly from
+    the pool) is that fraction of the MVC RMS."""
+    from sim.emg_model import MUSCLE_TABLE, Electrode
+    belly = tuple(Electrode(mu.segment, mu.u, mu.v) for mu in MUSCLE_TABLE)
+    amp, width, dist = eu.unit_geometry(pool, belly)
+    levels = np.array([0.1, 0.2, 0.4, 0.7, 1.0])
+    ratios = []
+    exc = pool.excitation(np.repeat(levels[:, None], N_MUSCLES, axis=1))
+    assert np.all(np.diff(exc, axis=0) > 0) and np.allclose(exc[-1], 1.0, atol=1e-3)
+    for m in range(N_MUSCLES):
+        u = np.flatnonzero(pool.muscle == m)
+        cv = 100.0 * pool.cv_m_s[u]
+        energy = eu.unit_energy(amp[m, u], width[m, u] / cv, pool.ied_cm[u] / cv,
+                                pool.size[u] * eu.end_effect_gain(dist[m, u]), eu.END_EFFECT_WIDTH_CM / cv,
+                                pool.half_len_cm[u] / cv)
+        def rms(e):
+            return math.sqrt(float(pool.rates(np.full(N_MUSCLES, e))[u] @ energy)) / 300.0  # 300 uV at MVC
+
+        for e, level in zip(exc[:, m], levels):
+            # a recruitment step (8 Hz x the new unit's energy) can jump over the level: the map
+            # then lands on the step, so the level lies between the amplitudes just either side
+            assert rms(e - 1e-3) <= level * 1.01 and rms(e + 1e-3) >= level * 0.99, (m, level)
+            ratios.append(rms(e) / level)
+    assert np.median(ratios) == pytest.approx(1.0, abs=0.03)
+    # driven by the activation itself, the pool would be far from linear near onset
+    raw = [math.sqrt(float(pool.rates(np.full(N_MUSCLES, 0.1))[u] @ energy))]
+    assert raw[0] / 300.0 > 0.15
 
 
 # --- the generator ----------------------------------------------------------------------------------
@@ -257,9 +303,11 @@ def test_correlation_falls_with_electrode_distance():
     sw = level_sweep(cfg, SEED, subjects=(0,), levels=(0.2, 0.4), seconds=1.6)
     rows = summarize_sweep(sw)["correlation_vs_distance"]
     near = next(r for r in rows if r["distance_cm"] == [0.0, 2.0])  # neighbours 1.6 cm apart
-    far = [r["median"] for r in rows if r["distance_cm"][0] >= 4.0 and r["median"] is not None and
-           math.isfinite(r["distance_cm"][0])]
-    assert near["n"] > 0 and near["median"] > 2.0 * max(far)
+    med = [r["median"] for r in rows if r["median"] is not None and math.isfinite(r["distance_cm"][0])]
+    assert near["n"] > 0 and med[0] == near["median"]
+    # falls with distance, bin after bin, from neighbours sharing much of their signal
+    assert np.all(np.diff(med) < 0.02) and near["median"] > 0.3
+    assert near["median"] > 1.5 * med[2] and near["median"] > 4.0 * med[-1]
 
 
 def test_rms_grows_sublinearly_with_the_number_of_active_units(pool):
@@ -294,4 +342,4 @@ def test_amplitude_grows_with_activation(sweeps):
     r = np.median(_forearm(sweeps["motor_units"], "rms_uv"), axis=(0, 2))
     assert np.all(np.diff(r) > 0)
     s = summarize_sweep(sweeps["motor_units"], FOREARM)["amplitude_vs_activation"]["loglog_slope"]
-    assert 0.2 < s < 1.0
+    assert 0.85 < s < 1.15  # the drive is calibrated so that amplitude ~ activation, as in the noise model
