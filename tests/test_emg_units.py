@@ -343,3 +343,55 @@ def test_amplitude_grows_with_activation(sweeps):
     assert np.all(np.diff(r) > 0)
     s = summarize_sweep(sweeps["motor_units"], FOREARM)["amplitude_vs_activation"]["loglog_slope"]
     assert 0.85 < s < 1.15  # the drive is calibrated so that amplitude ~ activation, as in the noise model
+
+
+# --- protocol trials: what the decoders see --------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def protocol_trials():
+    """Eight objects of every other grasp label, repetition 1 of session cw, 2 subjects, both models."""
+    cat = Catalog()
+    pre = load_preshapes()
+    objs = [cat.by_label(lab)[0] for lab in range(1, 14, 2)] + [cat.by_label(4)[0]]
+    out = {}
+    for model in ("noise", "motor_units"):
+        cfg = EmgSynthConfig(model=model)
+        out[model] = []
+        for subj in subjects(0, 2):
+            se = SubjectEmg(cfg, subj, 0)
+            for obj in objs:
+                st = setup_trial(pre, obj, "cw", 1, subj, 0)
+                out[model].append((se, se.trial(st.motion, st.spec, "cw", 1).result()))
+    return out
+
+
+def test_ggs_finds_the_phases_of_motor_unit_emg(protocol_trials):
+    """The paper's GGS annotation on the raw EMG finds the true phase boundaries of motor-unit
+    trials about as well as of noise-model trials (driven directly by the activation, the pool's
+    compressive amplitude made reach and grasp look alike: median errors 45 / 1240 / 975 ms)."""
+    from intent.emg.ggs import segment_trial
+    err = {}
+    for model, trials in protocol_trials.items():
+        e = []
+        for _, tr in trials:
+            true = np.flatnonzero(np.diff(tr.phase) != 0)[:3] + 1
+            e.append(np.abs(np.array(segment_trial(tr.emg, 3).breakpoints) - true) / tr.fs)
+        err[model] = np.median(e, axis=0)
+    assert err["motor_units"][0] < 0.1 and err["motor_units"][1] < 0.6 and err["motor_units"][2] < 0.4
+    assert np.all(err["motor_units"] < err["noise"] + 0.35)
+
+
+def test_neighbouring_targeted_electrodes_share_more_signal_in_grasps(protocol_trials):
+    """Crosstalk on the paper's targeted montage, grasp phase: neighbouring forearm electrodes
+    (2-4 cm) correlate clearly, distant ones and electrodes on other segments hardly."""
+    from envs.emg_physiology import subject_distances
+    ds, rs = [], []
+    for se, tr in protocol_trials["motor_units"]:
+        d = subject_distances(se)
+        iu = np.triu_indices(len(d), 1)
+        ds.append(d[iu])
+        rs.append(stats.correlation(stats.bandpass(tr.emg, tr.fs)[tr.phase == PHASE_IDS["grasp"]])[iu])
+    d, r = np.abs(np.concatenate(ds)), np.abs(np.concatenate(rs))
+    near, far, across = np.median(r[(d >= 2) & (d < 4)]), np.median(r[(d >= 9) & np.isfinite(d)]), np.median(r[~np.isfinite(d)])
+    assert near > 0.12 and near > 1.5 * far and near > 3.0 * across
