@@ -50,11 +50,12 @@ def _constant(level: float, n: int) -> np.ndarray:
 
 
 def level_sweep(config: EmgSynthConfig, seed: int, subjects: Sequence[int] = (0,), levels: Sequence[float] = LEVELS,
-                seconds: float = 2.0, fatigue_level: float = 0.0) -> Dict[str, Any]:
+                seconds: float = 2.0, fatigue_level: float = 0.0, mains: Any = None) -> Dict[str, Any]:
     """Statistics of constant co-contractions at each level, per subject and channel:
     ``{"levels", "channels", "kurtosis", "median_frequency_hz", "rms_uv"}`` (arrays
     ``(subjects, levels, channels)``), ``"correlations"`` (per subject and level, the channel
-    correlation matrix) and ``"distances"`` (per subject, as placed)."""
+    correlation matrix) and ``"distances"`` (per subject, as placed).  ``mains``: notch the mains
+    lines (``intent.emg.stats.bandpass``)."""
     if not levels or any(not 0.0 < float(v) <= 1.0 for v in levels):
         raise ValueError(f"levels must be fractions of MVC in (0, 1], got {list(levels)}")
     if seconds <= SETTLE_S + 0.2:
@@ -72,7 +73,7 @@ def level_sweep(config: EmgSynthConfig, seed: int, subjects: Sequence[int] = (0,
         corrs.append([])
         for j, level in enumerate(levels):
             x = model.contraction(_constant(level, n), key=j, fatigue_level=fatigue_level)[skip:] * 1e6
-            y = stats.bandpass(x, config.fs)
+            y = stats.bandpass(x, config.fs, mains=mains)
             kurt[i, j] = stats.excess_kurtosis(y)
             mdf[i, j] = stats.median_frequency(y, config.fs)
             rms[i, j] = np.sqrt(np.mean(y * y, axis=0))
@@ -83,7 +84,8 @@ def level_sweep(config: EmgSynthConfig, seed: int, subjects: Sequence[int] = (0,
 
 
 def fatigue_sweep(config: EmgSynthConfig, seed: int, subjects: Sequence[int] = (0,), level: float = 0.3,
-                  fatigue_levels: Sequence[float] = FATIGUE_LEVELS, seconds: float = 2.0) -> Dict[str, Any]:
+                  fatigue_levels: Sequence[float] = FATIGUE_LEVELS, seconds: float = 2.0,
+                  mains: Any = None) -> Dict[str, Any]:
     """Median frequency of constant contractions at ``level`` for each fatigue state, per subject
     and channel, next to the fall the model derives from conduction velocity for the motor-unit
     model (``1 - FATIGUE_CV_DROP x fatigue x muscle weight``; the noise model compresses its
@@ -95,7 +97,7 @@ def fatigue_sweep(config: EmgSynthConfig, seed: int, subjects: Sequence[int] = (
         model = SubjectEmg(config, int(s), seed)
         for j, f in enumerate(fatigue_levels):
             x = model.contraction(_constant(level, n), key=0, fatigue_level=float(f))[skip:] * 1e6
-            out[i, j] = stats.median_frequency(stats.bandpass(x, config.fs), config.fs)
+            out[i, j] = stats.median_frequency(stats.bandpass(x, config.fs, mains=mains), config.fs)
     w = np.array([MUSCLE_TABLE[MUSCLES.index(c)].fatigue_weight if c in MUSCLES else 1.0 for c in config.channels])
     predicted = np.array([1.0 - FATIGUE_CV_DROP * float(f) * w for f in fatigue_levels])
     return {"fatigue_levels": list(map(float, fatigue_levels)), "level": float(level),

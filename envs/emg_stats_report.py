@@ -75,14 +75,22 @@ def _med(values: List[np.ndarray]) -> Optional[float]:
 
 
 def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[str, Any]] = None,
-                        progress: Optional[Callable[[], None]] = None) -> Dict[str, Any]:
-    """Per-recording and pooled statistics of one set (module doc)."""
+                        progress: Optional[Callable[[], None]] = None, mains: Any = None) -> Dict[str, Any]:
+    """Per-recording and pooled statistics of one set (module doc).  ``mains`` (None, 50, 60,
+    "auto"): notch the mains lines (``intent.emg.stats.bandpass``); "auto" decides per recording
+    and reports what it found (``mains_hz``)."""
+    mains = stats.check_mains(mains)
+
+    def line_of(r: Recording) -> Optional[float]:
+        return stats.detect_mains(r.emg, r.fs) if mains == "auto" else mains
+
     mvc_by_subject: Dict[str, List[np.ndarray]] = {}
     fs_set = {r.fs for r in recs}
     for r in recs:
         if r.kind == "mvc":
             mvc_by_subject.setdefault(r.subject, []).append(r.emg)
-    ref = {s: stats.mvc_rms(x, recs[0].fs) for s, x in mvc_by_subject.items()} if len(fs_set) == 1 else {}
+    ref = ({s: stats.mvc_rms(x, recs[0].fs, mains=mains) for s, x in mvc_by_subject.items()}
+           if len(fs_set) == 1 else {})
     per_rec, pooled = [], {}
     levels, kurts = [], []
     corr_d, corr_r = [], []
@@ -93,9 +101,10 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
         if mvc is not None and len(mvc) != r.n_channels:
             mvc = None
         d = distances_for(r.channels, positions)
-        ph = stats.phase_stats(r.emg, r.fs, r.phase, r.label, mvc, d)
+        f0 = line_of(r)
+        ph = stats.phase_stats(r.emg, r.fs, r.phase, r.label, mvc, d, mains=f0)
         per_rec.append({"source": r.source, "subject": r.subject, "session": r.session, "trial": r.trial,
-                        "phases": ph})
+                        "mains_hz": f0, "phases": ph})
         for name, p in ph.items():
             acc = pooled.setdefault(name, {"mdf": [], "kurt": [], "corr": [], "level": []})
             acc["mdf"].append(p["median_frequency_hz"])
@@ -104,7 +113,7 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
                                          else np.nan]))
             if "level" in p:
                 acc["level"].append(p["level"])
-        y = stats.bandpass(r.emg, r.fs)
+        y = stats.bandpass(r.emg, r.fs, mains=f0)
         if mvc is not None:
             rms, k = stats.window_stats(y, r.fs)
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -119,8 +128,10 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
                 corr_r.append(c[iu])
         if progress:
             progress()
+    found = [str(int(r["mains_hz"])) if r["mains_hz"] else "none" for r in per_rec]
     summary = {
         "n_trials": len(per_rec), "n_mvc": sum(len(v) for v in mvc_by_subject.values()),
+        "mains_notched": {k: found.count(k) for k in sorted(set(found))} if mains is not None else None,
         "phases": {name: {"median_frequency_hz": _med(a["mdf"]), "excess_kurtosis": _med(a["kurt"]),
                           "median_abs_correlation": _med(a["corr"]), "level": _med(a["level"])}
                    for name, a in pooled.items()},
@@ -133,13 +144,17 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
     return {"kind": "recordings", "summary": summary, "recordings": per_rec}
 
 
-def sweep_set_stats(model: str, seed: int, subjects: int, seconds: float) -> Dict[str, Any]:
-    """A synthetic level sweep of one generator model (``envs.emg_physiology.level_sweep``)."""
+def sweep_set_stats(model: str, seed: int, subjects: int, seconds: float, mains: Any = None) -> Dict[str, Any]:
+    """A synthetic level sweep of one generator model (``envs.emg_physiology.level_sweep``);
+    ``mains`` "auto" notches the generator's own mains frequency."""
     cfg = EmgSynthConfig.preset("default", model=model)
-    sw = level_sweep(cfg, seed, subjects=tuple(range(subjects)), seconds=seconds)
+    mains = stats.check_mains(mains)
+    if mains == "auto":
+        mains = float(cfg.mains_hz) if cfg.mains_hz in stats.MAINS_HZ and cfg.mains_uv > 0 else None
+    sw = level_sweep(cfg, seed, subjects=tuple(range(subjects)), seconds=seconds, mains=mains)
     forearm = summarize_sweep(sw, FOREARM)
     every = summarize_sweep(sw)
-    fat = fatigue_sweep(cfg, seed, subjects=tuple(range(subjects)), seconds=seconds)
+    fat = fatigue_sweep(cfg, seed, subjects=tuple(range(subjects)), seconds=seconds, mains=mains)
     idx = [fat["channels"].index(c) for c in FOREARM]
     mdf = fat["median_frequency_hz"][:, :, idx]
     fatigue = {"level": fat["level"], "fatigue_levels": fat["fatigue_levels"],
@@ -147,6 +162,7 @@ def sweep_set_stats(model: str, seed: int, subjects: int, seconds: float) -> Dic
                "ratio_median": np.nanmedian(mdf / mdf[:, :1], axis=(0, 2)).tolist(),
                "predicted_ratio_median": np.median(fat["predicted_ratio"][:, idx], axis=1).tolist()}
     return {"kind": "sweep", "model": model, "config": cfg.to_dict(), "seed": seed, "subjects": sw["subjects"],
+            "mains_hz": mains,
             "seconds": seconds, "forearm": forearm, "all_channels": every, "fatigue_forearm": fatigue,
             "per_channel": {"channels": sw["channels"], "levels": sw["levels"],
                             "kurtosis": sw["kurtosis"], "median_frequency_hz": sw["median_frequency_hz"],

@@ -44,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep-subjects", type=int, default=3, help="subjects per sweep (default 3)")
     p.add_argument("--sweep-seconds", type=float, default=2.0, help="seconds per level (default 2)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sweeps (default 0)")
+    p.add_argument("--notch", choices=("off", "auto", "50", "60"), default="off",
+                   help="remove mains interference (the line and its harmonics in the band) before every "
+                        "statistic: 50 or 60 Hz, or auto (found per recording; sweeps: the generator's own); "
+                        "use it for real recordings, whose mains often outweighs weak contractions "
+                        "(default off)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -58,6 +63,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.limit < 0 or args.sweep_subjects < 1:
         parser.error("--limit must be >= 0 and --sweep-subjects >= 1")
     t0 = time.perf_counter()
+    mains = None if args.notch == "off" else ("auto" if args.notch == "auto" else float(args.notch))
     sets = {}
     try:
         positions = read_positions(args.positions) if args.positions else None
@@ -65,11 +71,13 @@ def main(argv: Optional[List[str]] = None) -> int:
             name, _, path = item.rpartition("=") if "=" in item else (item, "", item)
             recs = load_set(path, args.limit or None)
             bar = tqdm(total=sum(r.kind == "trial" for r in recs), disable=args.no_progress, desc=name, unit="rec")
-            sets[name] = dict(recording_set_stats(recs, positions, progress=lambda: bar.update(1)), path=str(path))
+            sets[name] = dict(recording_set_stats(recs, positions, progress=lambda: bar.update(1), mains=mains),
+                              path=str(path))
             bar.close()
         for model in args.sweep:
             print(f"sweep: {model} ...", flush=True)
-            sets[f"sweep: {model}"] = sweep_set_stats(model, args.seed, args.sweep_subjects, args.sweep_seconds)
+            sets[f"sweep: {model}"] = sweep_set_stats(model, args.seed, args.sweep_subjects, args.sweep_seconds,
+                                                      mains=mains)
     except (RecordingError, ValueError) as exc:
         print(f"emg_stats: error: {exc}", file=sys.stderr)
         return 2
@@ -97,7 +105,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                 for r in f["correlation_vs_distance"] if r["median"] is not None))
         else:
             sm = s["summary"]
-            print(f"{name}: {sm['n_trials']} trials, {sm['n_mvc']} MVC recordings")
+            notched = "" if not sm.get("mains_notched") else ", mains notched: " + ", ".join(
+                f"{k} Hz x{v}" if k != "none" else f"none found x{v}" for k, v in sm["mains_notched"].items())
+            print(f"{name}: {sm['n_trials']} trials, {sm['n_mvc']} MVC recordings{notched}")
             for ph, v in sm["phases"].items():
                 print(f"  {ph:7} MDF {v['median_frequency_hz'] or float('nan'):6.1f} Hz, kurtosis "
                       f"{v['excess_kurtosis'] if v['excess_kurtosis'] is not None else float('nan'):5.2f}, median |r| "

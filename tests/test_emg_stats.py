@@ -126,3 +126,27 @@ def test_script_on_recordings_and_a_sweep(tmp_path, capsys):
     assert script.main([str(tmp_path / "set"), "--positions", str(tmp_path / "pos.json"), "--json", str(out),
                         "--no-progress"]) == 2
     assert "lack channel" in capsys.readouterr().err
+
+
+def test_mains_lines_are_found_and_notched_without_touching_the_rest():
+    rng = np.random.default_rng(3)
+    fs, n = 1000.0, 8000
+    t = np.arange(n) / fs
+    band = stats.bandpass(rng.standard_normal((n, 2)), fs)  # broadband, Gaussian
+    for f0 in (50.0, 60.0):
+        hum = 3.0 * np.sin(2 * np.pi * f0 * t) + 1.0 * np.sin(2 * np.pi * 3 * f0 * t + 0.4)
+        x = band + hum[:, None]
+        assert stats.detect_mains(x, fs) == f0
+        y = stats.bandpass(x, fs, mains="auto")
+        np.testing.assert_array_equal(y, stats.bandpass(x, fs, mains=f0))
+        # the lines go (a sinusoid's kurtosis -1.5 dominated the mixture), the broadband power stays
+        assert abs(np.median(stats.excess_kurtosis(y))) < 0.15 < abs(np.median(stats.excess_kurtosis(stats.bandpass(x, fs))))
+        assert 0.88 < np.var(y) / np.var(stats.bandpass(band, fs)) < 1.0  # 9 notches of 2 Hz: 7 % of a flat band
+        assert stats.median_frequency(stats.bandpass(x, fs), fs)[0] == pytest.approx(f0, abs=2)
+        assert abs(stats.median_frequency(y, fs)[0] - f0) > 20
+    assert stats.detect_mains(band, fs) is None
+    assert stats.detect_mains(band[:500], fs) is None  # too short to tell
+    np.testing.assert_array_equal(stats.bandpass(band, fs, mains="auto"), stats.bandpass(band, fs))
+    for bad in (55, "60Hz", True):
+        with pytest.raises(ValueError, match="mains must be 50, 60"):
+            stats.bandpass(band, fs, mains=bad)

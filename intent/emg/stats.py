@@ -22,6 +22,13 @@ Butterworth; the upper edge clipped to 0.45 fs), mean removed:
   distance (De Luca and Merletti 1988, EEG Clin Neurophysiol 69:568; Mogk and Keir 2003,
   J Electromyogr Kinesiol 13:63).
 
+Mains interference (``mains=``): real recordings carry 50 or 60 Hz and its harmonics, often
+more power than a weak contraction (a sinusoid has excess kurtosis -1.5 and pins the median
+frequency at its own).  ``mains=50`` / ``60`` removes the fundamental and its harmonics within
+the band by zero-phase notch filters after the band-pass (2 Hz wide each: the 9 harmonics of
+50 Hz in 20-450 Hz take 7 % of a flat spectrum's power); ``"auto"`` first finds which of the two
+a recording carries (``detect_mains``), per recording.  Off by default (``None``).
+
 Phases: the recording's ``phase`` array where it has one (rest, reach, grasp, return), else the
 label (``rest`` where 0, ``hold`` elsewhere: held-gesture data sets).
 """
@@ -41,6 +48,10 @@ WINDOW_S = 0.25  # windows for kurtosis vs level
 LEVEL_BINS = (0.0, 0.05, 0.10, 0.20, 0.40, 0.60, 1.01)  # fractions of MVC
 DISTANCE_BINS_CM = (0.0, 2.0, 4.0, 6.0, 9.0, 13.0, 30.0)
 MIN_PHASE_S = 0.1  # phases shorter than this (in one recording) get no statistics
+MAINS_HZ = (50.0, 60.0)
+MAINS_OPTIONS = (None, "auto", 50.0, 60.0)
+NOTCH_WIDTH_HZ = 2.0  # -3 dB width of every notch (constant: higher harmonics get no wider notches)
+MAINS_PEAK_RATIO = 5.0  # detect_mains: a line this many times its neighbourhood's median power
 
 
 def _check(x: np.ndarray, fs: float) -> np.ndarray:
@@ -54,13 +65,70 @@ def _check(x: np.ndarray, fs: float) -> np.ndarray:
     return x
 
 
-def bandpass(x: np.ndarray, fs: float, band: Tuple[float, float] = BAND) -> np.ndarray:
-    """Zero-phase 4th-order band-pass (upper edge clipped to 0.45 fs), mean removed first."""
+def bandpass(x: np.ndarray, fs: float, band: Tuple[float, float] = BAND, mains: Any = None) -> np.ndarray:
+    """Zero-phase 4th-order band-pass (upper edge clipped to 0.45 fs), mean removed first; with
+    ``mains`` (50, 60 or "auto": module doc) the mains lines in the band notched out after it."""
     x = _check(x, fs)
     hi = min(band[1], 0.45 * fs)
     sos = signal.butter(4, [band[0], hi], btype="bandpass", fs=fs, output="sos")
     pad = min(3 * 13, x.shape[0] - 1)
-    return signal.sosfiltfilt(sos, x - x.mean(axis=0), axis=0, padlen=pad)
+    y = signal.sosfiltfilt(sos, x - x.mean(axis=0), axis=0, padlen=pad)
+    f0 = check_mains(mains)
+    if f0 == "auto":
+        f0 = detect_mains(x, fs)
+    return remove_mains(y, fs, f0, (band[0], hi)) if f0 else y
+
+
+def check_mains(mains: Any) -> Any:
+    """``None``, ``"auto"``, 50.0 or 60.0; anything else is refused by name."""
+    if mains is None or mains == "auto":
+        return mains
+    try:
+        f0 = float(mains)
+    except (TypeError, ValueError):
+        f0 = math.nan
+    if f0 not in MAINS_HZ:
+        raise ValueError(f"mains must be 50, 60, 'auto' or None (no notch), got {mains!r}")
+    return f0
+
+
+def remove_mains(y: np.ndarray, fs: float, mains_hz: float, band: Tuple[float, float] = BAND) -> np.ndarray:
+    """``y`` with zero-phase notches (``NOTCH_WIDTH_HZ`` wide) at ``mains_hz`` and its harmonics within ``band``."""
+    y = np.asarray(y, dtype=np.float64)
+    k = 1
+    while k * mains_hz <= min(band[1], 0.45 * fs):
+        if k * mains_hz >= band[0]:
+            b, a = signal.iirnotch(k * mains_hz, k * mains_hz / NOTCH_WIDTH_HZ, fs=fs)
+            y = signal.filtfilt(b, a, y, axis=0, padlen=min(3 * max(len(a), len(b)), len(y) - 1))
+        k += 1
+    return y
+
+
+def detect_mains(x: np.ndarray, fs: float) -> Optional[float]:
+    """50.0 or 60.0: the mains frequency whose line (the strongest of the fundamental and its 2nd
+    and 3rd harmonics: 50/100/150 and 60/120/180 Hz share none) stands out most over its
+    neighbourhood in the channels' summed Welch spectrum (1 Hz bins); None if neither reaches
+    ``MAINS_PEAK_RATIO`` times its neighbourhood's median power."""
+    x = _check(x, fs)
+    if len(x) < int(fs):
+        return None
+    f, p = signal.welch(x - x.mean(axis=0), fs=fs, nperseg=int(fs), axis=0)
+    p = p.sum(axis=1)
+    best, best_ratio = None, MAINS_PEAK_RATIO
+    for f0 in MAINS_HZ:
+        ratios = []
+        for h in (f0, 2 * f0, 3 * f0):
+            if h > 0.45 * fs:
+                break
+            line = np.abs(f - h) <= 1.0
+            near = (np.abs(f - h) > 2.0) & (np.abs(f - h) <= 8.0)
+            ref = np.median(p[near]) if near.any() else 0.0
+            if ref > 0:
+                ratios.append(p[line].max() / ref)
+        ratio = max(ratios, default=0.0)
+        if ratio > best_ratio:
+            best, best_ratio = f0, ratio
+    return best
 
 
 def median_frequency(x: np.ndarray, fs: float, band: Tuple[float, float] = BAND) -> np.ndarray:
@@ -126,12 +194,12 @@ def window_stats(y: np.ndarray, fs: float, window_s: float = WINDOW_S) -> Tuple[
     return rms, kurt
 
 
-def mvc_rms(mvc_recordings: Sequence[np.ndarray], fs: float, window_s: float = 0.5) -> np.ndarray:
+def mvc_rms(mvc_recordings: Sequence[np.ndarray], fs: float, window_s: float = 0.5, mains: Any = None) -> np.ndarray:
     """Each channel's MVC reference: the largest RMS over ``window_s`` windows of the band-passed
-    MVC recordings (all of a subject's)."""
+    MVC recordings (all of a subject's; ``mains`` as in :func:`bandpass`)."""
     best = None
     for x in mvc_recordings:
-        rms, _ = window_stats(bandpass(x, fs), fs, window_s)
+        rms, _ = window_stats(bandpass(x, fs, mains=mains), fs, window_s)
         top = rms.max(axis=0) if len(rms) else np.zeros(np.asarray(x).shape[1])
         best = top if best is None else np.maximum(best, top)
     if best is None:
@@ -140,11 +208,13 @@ def mvc_rms(mvc_recordings: Sequence[np.ndarray], fs: float, window_s: float = 0
 
 
 def phase_stats(emg: np.ndarray, fs: float, phase: Optional[np.ndarray], label: np.ndarray,
-                mvc: Optional[np.ndarray] = None, distances: Optional[np.ndarray] = None) -> Dict[str, Any]:
+                mvc: Optional[np.ndarray] = None, distances: Optional[np.ndarray] = None,
+                mains: Any = None) -> Dict[str, Any]:
     """Per phase of one recording: RMS, level (RMS / ``mvc``), median frequency and excess kurtosis
     per channel, the correlation matrix, and (with ``distances``, channels x channels in cm, inf
-    between segments) |r| against distance.  Phases shorter than ``MIN_PHASE_S`` are left out."""
-    y = bandpass(emg, fs)
+    between segments) |r| against distance.  Phases shorter than ``MIN_PHASE_S`` are left out;
+    ``mains`` as in :func:`bandpass`."""
+    y = bandpass(emg, fs, mains=mains)
     out: Dict[str, Any] = {}
     for name, mask in phase_masks(phase, label).items():
         if mask.sum() < MIN_PHASE_S * fs:
