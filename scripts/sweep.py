@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", nargs="+", default=None, help="catalog object names (default: the preset's)")
     p.add_argument("--sessions", nargs="+", default=None, choices=["cw", "ccw"], help="sessions (default: both)")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--emg-preset", default="default",
+                   help="synthetic EMG preset (sim.emg.PRESETS, e.g. motor_units; default default = the noise model)")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default 2), or Ray actors with --ray (default: one per cluster CPU)")
     p.add_argument("--ray", metavar="ADDRESS", default=None,
@@ -69,7 +71,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     base = RunConfig(preset=args.preset, out=args.out, subjects=args.subjects,
                      objects=tuple(args.objects) if args.objects else None,
                      sessions=tuple(args.sessions) if args.sessions else None,
-                     fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed,
+                     fusion=tuple(args.fusion) if args.fusion else None, seed=args.seed, emg_preset=args.emg_preset,
                      workers=args.workers if args.workers is not None else (0 if args.ray else 2), ray=args.ray,
                      detector=args.detector, examples=0, progress=not args.no_progress)
 

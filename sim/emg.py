@@ -269,6 +269,8 @@ _PAPER: Dict[str, Any] = dict(
 )
 PRESETS: Dict[str, Dict[str, Any]] = {
     "default": {},
+    # the band-shaped noise model by name (the default's model), as "motor_units" names the other
+    "noise": dict(model="noise"),
     "paper": dict(_PAPER),
     # physiology only: no mains, almost no amplifier noise, no DC offset
     "clean": dict(mains_uv=0.0, mains_hz=0.0, noise_floor_uv=0.2, dc_offset_uv=0.0),

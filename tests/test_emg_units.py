@@ -158,6 +158,7 @@ def test_excitation_map_makes_the_expected_amplitude_linear_in_activation(pool):
 def test_model_option_and_presets():
     assert EmgSynthConfig().model == "noise" and EmgSynthConfig.preset("paper").model == "noise"
     assert EmgSynthConfig.preset("motor_units").model == "motor_units"
+    assert EmgSynthConfig.preset("noise") == EmgSynthConfig()  # the default's model by name: same data
     assert EmgSynthConfig.preset("fatigue", model="motor_units").fatigue == 1.0
     with pytest.raises(ValueError, match=r"EmgSynthConfig\.model\b.*noise"):
         EmgSynthConfig(model="spikes")
