@@ -152,3 +152,26 @@ def test_importer_errors_and_cli(tmp_path, capsys):
                "--label-map", "2=lateral"])
     assert rc == 0
     assert read_recording(tmp_path / "out" / "0" / "g2_r1.npz").grasp_label == 11
+
+
+def test_opensignals_text_export_imports_with_its_comment_header(tmp_path):
+    """OpenSignals (PLUX) text exports: three '#' header lines (the second JSON), then tab-separated
+    rows 'nSeq DI CH1 CH2 CH3' each ending in a tab; EMG in columns 2 and 3."""
+    rng = np.random.default_rng(5)
+    counts = np.round(32768 + 300 * rng.standard_normal((1500, 2))).astype(int)
+    rows = [f"{i}\t0\t{a}\t{b}\t{33000 + i % 7}\t" for i, (a, b) in enumerate(counts)]
+    src = tmp_path / "src"
+    src.mkdir()
+    header = ['# OpenSignals Text File Format',
+              '# {"00:07:80:4D:2E:AD": {"sensor": ["EMG", "EMG", "XYZ"], "sampling rate": 1000, '
+              '"column": ["nSeq", "DI", "CH1", "CH2", "CH3"], "comments": "stone | ch1 ch2 [trial 1]"}}',
+              '# EndOfHeader']
+    (src / "stone_1.txt").write_text("\n".join(header + rows) + "\n")
+    spec = ImportSpec(fs=1000.0, regex=r"(?P<label>[a-z_]+)_(?P<trial>\d+)", channels=("FDS", "ADP"),
+                      usecols=(2, 3), delimiter="\t", subject="plux", label_map={"stone": "1"})
+    written, skipped = import_text_recordings(src, tmp_path / "out", spec)
+    assert len(written) == 1 and not skipped
+    rec = read_recording(written[0])
+    assert rec.channels == ("FDS", "ADP") and rec.fs == 1000.0 and rec.emg.shape == (1500, 2)
+    np.testing.assert_array_equal(rec.emg, counts.astype(rec.emg.dtype))
+    assert np.all(rec.label == 1)
