@@ -106,9 +106,10 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
         per_rec.append({"source": r.source, "subject": r.subject, "session": r.session, "trial": r.trial,
                         "mains_hz": f0, "phases": ph})
         for name, p in ph.items():
-            acc = pooled.setdefault(name, {"mdf": [], "kurt": [], "corr": [], "level": []})
+            acc = pooled.setdefault(name, {"mdf": [], "kurt": [], "wkurt": [], "corr": [], "level": []})
             acc["mdf"].append(p["median_frequency_hz"])
             acc["kurt"].append(p["excess_kurtosis"])
+            acc["wkurt"].append(p["window_kurtosis"])
             acc["corr"].append(np.array([p["median_abs_correlation"] if p["median_abs_correlation"] is not None
                                          else np.nan]))
             if "level" in p:
@@ -133,6 +134,7 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
         "n_trials": len(per_rec), "n_mvc": sum(len(v) for v in mvc_by_subject.values()),
         "mains_notched": {k: found.count(k) for k in sorted(set(found))} if mains is not None else None,
         "phases": {name: {"median_frequency_hz": _med(a["mdf"]), "excess_kurtosis": _med(a["kurt"]),
+                          "window_kurtosis": _med(a["wkurt"]),
                           "median_abs_correlation": _med(a["corr"]), "level": _med(a["level"])}
                    for name, a in pooled.items()},
         "kurtosis_vs_level": (stats.kurtosis_vs_level(np.concatenate(levels), np.concatenate(kurts))

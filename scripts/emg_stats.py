@@ -110,7 +110,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f"{name}: {sm['n_trials']} trials, {sm['n_mvc']} MVC recordings{notched}")
             for ph, v in sm["phases"].items():
                 print(f"  {ph:7} MDF {v['median_frequency_hz'] or float('nan'):6.1f} Hz, kurtosis "
-                      f"{v['excess_kurtosis'] if v['excess_kurtosis'] is not None else float('nan'):5.2f}, median |r| "
+                      f"{v['excess_kurtosis'] if v['excess_kurtosis'] is not None else float('nan'):5.2f} "
+                      f"(250 ms windows {v['window_kurtosis'] if v.get('window_kurtosis') is not None else float('nan'):5.2f}), median |r| "
                       f"{v['median_abs_correlation'] if v['median_abs_correlation'] is not None else float('nan'):.3f}")
     print(f"wrote {args.json}" + (f" and {args.figure}" if args.figure else ""))
     return 0

@@ -150,3 +150,22 @@ def test_mains_lines_are_found_and_notched_without_touching_the_rest():
     for bad in (55, "60Hz", True):
         with pytest.raises(ValueError, match="mains must be 50, 60"):
             stats.bandpass(band, fs, mains=bad)
+
+
+def test_window_kurtosis_sees_the_signal_not_its_changing_amplitude_or_one_transient():
+    rng = np.random.default_rng(11)
+    fs, n = 1000.0, 6000
+    g = stats.bandpass(rng.standard_normal((n, 1)), fs)
+    stepped = g * np.where(np.arange(n) < n // 2, 1.0, 5.0)[:, None]  # amplitude x5 halfway
+    spiky = g.copy()
+    spiky[3000:3010] += 40.0 * g.std()  # one movement transient
+    label = np.ones(n, dtype=np.int16)
+    for x in (stepped, spiky):
+        ph = stats.phase_stats(x, fs, None, label)["hold"]
+        assert ph["excess_kurtosis"][0] > 2.0  # the whole phase is far from Gaussian
+        assert abs(ph["window_kurtosis"][0]) < 0.5  # its windows are not
+        # independent check: the median of the per-window kurtosis computed here
+        y = stats.bandpass(x, fs)
+        w = int(stats.WINDOW_S * fs)
+        per = [float(np.mean((b - b.mean()) ** 4) / np.var(b) ** 2 - 3) for b in np.split(y[:len(y) // w * w, 0], len(y) // w)]
+        assert ph["window_kurtosis"][0] == pytest.approx(np.median(per), rel=1e-9)

@@ -10,7 +10,9 @@ Butterworth; the upper edge clipped to 0.45 fs), mean removed:
   Physiology, Engineering, and Noninvasive Applications*, Wiley-IEEE); it falls with fatigue in
   proportion to the fall of muscle-fibre conduction velocity (Lindstrom and Magnusson 1977,
   Proc IEEE 65:653; Arendt-Nielsen and Mills 1985, EEG Clin Neurophysiol 60:130).
-* **excess kurtosis** per channel (0 for a Gaussian): surface EMG is super-Gaussian at low
+* **excess kurtosis** per channel (0 for a Gaussian; of the whole phase, and ``window_kurtosis``:
+  the median over its 250 ms windows, which a changing amplitude or an isolated movement
+  transient inflates less): surface EMG is super-Gaussian at low
   contraction levels, where few motor units fire, and approaches Gaussian as more are recruited
   (Nazarpour, Al-Timemy, Bugmann and Jackson 2013, Brain Res Bull 90:88; Clancy and Hogan 1999,
   IEEE TBME 46:730).  Measured on windows of nearly constant level (``window_stats``), binned by
@@ -227,6 +229,7 @@ def phase_stats(emg: np.ndarray, fs: float, phase: Optional[np.ndarray], label: 
             "rms": rms,
             "median_frequency_hz": median_frequency(seg, fs),
             "excess_kurtosis": excess_kurtosis(seg),
+            "window_kurtosis": _window_kurtosis(seg, fs),
             "median_abs_correlation": _nanmedian(np.abs(r[np.triu_indices(len(r), 1)])),
         }
         if mvc is not None:
@@ -235,6 +238,19 @@ def phase_stats(emg: np.ndarray, fs: float, phase: Optional[np.ndarray], label: 
         if distances is not None:
             rec["correlation_vs_distance"] = correlation_vs_distance([r], distances)
         out[name] = rec
+    return out
+
+
+def _window_kurtosis(seg: np.ndarray, fs: float) -> np.ndarray:
+    """Per channel, the median excess kurtosis of the phase's ``WINDOW_S`` windows: the signal's
+    own shape, without what an amplitude changing over the phase or one movement transient adds
+    to the kurtosis of the whole phase (NaN if the phase is shorter than one window)."""
+    _, k = window_stats(seg, fs)
+    out = np.full(seg.shape[1], np.nan)
+    for c in range(seg.shape[1]):
+        ok = np.isfinite(k[:, c])
+        if ok.any():
+            out[c] = np.median(k[ok, c])
     return out
 
 
