@@ -29,6 +29,10 @@ from intent.fileio import json_safe, write_json
 from sim.emg import MODELS
 
 
+def _num(v: Optional[float]) -> float:
+    return float("nan") if v is None else float(v)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("recordings", metavar="RECORDINGS", nargs="*", help="files or folders of recordings (NAME=PATH)")
@@ -111,7 +115,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             for ph, v in sm["phases"].items():
                 print(f"  {ph:7} MDF {v['median_frequency_hz'] or float('nan'):6.1f} Hz, kurtosis "
                       f"{v['excess_kurtosis'] if v['excess_kurtosis'] is not None else float('nan'):5.2f} "
-                      f"(250 ms windows {v['window_kurtosis'] if v.get('window_kurtosis') is not None else float('nan'):5.2f}), median |r| "
+                      f"(250 ms windows {_num(v.get('window_kurtosis')):5.2f}), median |r| "
                       f"{v['median_abs_correlation'] if v['median_abs_correlation'] is not None else float('nan'):.3f}")
     print(f"wrote {args.json}" + (f" and {args.figure}" if args.figure else ""))
     return 0

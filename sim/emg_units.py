@@ -4,12 +4,12 @@ Per muscle a pool of motor units (Fuglevand, Winter and Patla 1993, J Neurophysi
 
 * ``n`` units (hand 60, forearm 60-90, arm 120: fewer than anatomical counts, e.g. about 120 in
   FDI (Feinstein et al. 1955) and several hundred in biceps; chosen with the volume conductor
-  below (before the drive map and the fibre-end waves below were added) so that the kurtosis falls with level as measured in real recordings: with 100-200
-  units per muscle the kurtosis at 10-20 % MVC is 0.6-1.0 instead of above 1); recruitment
-  thresholds spread
-  exponentially (range 30) from ``limit / 30`` to ``limit`` of the maximal excitation, where the
-  recruitment limit is 50 % for the small hand muscles (which grade force mostly by rate coding),
-  60 % for the forearm and 80 % for the arm muscles (Kukulka and Clamann 1981, Brain Res 219:45:
+  below, before the drive map and the fibre-end waves were added, so that the kurtosis falls
+  with level as measured in real recordings: with 100-200 units per muscle the kurtosis at
+  10-20 % MVC was 0.6-1.0 instead of above 1); recruitment thresholds spread exponentially
+  (range 30) from ``limit / 30`` to ``limit`` of the maximal excitation, where the recruitment
+  limit is 50 % for the small hand muscles (which grade force mostly by rate coding), 60 % for
+  the forearm and 80 % for the arm muscles (Kukulka and Clamann 1981, Brain Res 219:45:
   recruitment complete near 50 % MVC in adductor pollicis, near 90 % in biceps);
 * rate coding: a unit fires at 8 Hz when recruited and its rate rises linearly with the
   excitation to its peak rate (35 Hz for the first unit, 25 Hz for the last: the later, larger
@@ -59,10 +59,10 @@ difference.  Electrodes on another segment (hand, forearm, upper arm) see nothin
 
 Hence, from geometry alone: crosstalk (neighbouring muscles' units are farther, so smaller and
 wider, and their fibre-end waves shared), spectra (median frequency set by widths, CV and the
-bipolar spacing), and fatigue: a lower CV stretches every action potential in time by the same factor, ``s(t) -> s(t cv1 / cv0)``,
-so every spectrum is compressed, ``S(f) -> S(f cv0 / cv1)``, and the median frequency falls by
-the fraction CV falls (Lindstrom and Magnusson 1977; Arendt-Nielsen and Mills 1985).  Fatigue 1
-lowers CV by 20 % times the muscle's fatigue weight, as the noise model lowers its spectrum.
+bipolar spacing), and fatigue: a lower CV stretches every action potential in time by the same
+factor, ``s(t) -> s(t cv1 / cv0)``, so every spectrum is compressed, ``S(f) -> S(f cv0 / cv1)``,
+and the median frequency falls by the fraction CV falls (Lindstrom and Magnusson 1977;
+Arendt-Nielsen and Mills 1985).  Fatigue 1 lowers CV by 20 % times the muscle's fatigue weight, as the noise model lowers its spectrum.
 
 Amplitude: the pool's gain per muscle is set so that the electrode over the muscle's belly sees
 the subject's ``mvc_uv`` RMS at full activation (the same calibration as the noise model), from
@@ -231,8 +231,8 @@ def draw_pool(rng: np.random.Generator, mvc_uv: np.ndarray) -> MotorUnitPool:
     for m in range(N_MUSCLES):
         u = np.flatnonzero(pool.muscle == m)
         cv = 100.0 * pool.cv_m_s[u]
-        energy = unit_energy(amp[m, u], width[m, u] / cv, pool.ied_cm[u] / cv,
-                             pool.size[u] * end_effect_gain(dist[m, u]), END_EFFECT_WIDTH_CM / cv, pool.half_len_cm[u] / cv)
+        energy = unit_energy(amp[m, u], width[m, u] / cv, pool.ied_cm[u] / cv, pool.size[u] * end_effect_gain(dist[m, u]),
+                             END_EFFECT_WIDTH_CM / cv, pool.half_len_cm[u] / cv)
         pool.size[u] *= mvc_uv[m] / math.sqrt(float(np.sum(rate[u] * energy)))
         energies.append(energy / float(np.sum(rate[u] * energy)))
     # expected RMS (fraction of MVC) against excitation: piecewise linear in the rates between the

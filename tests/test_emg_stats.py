@@ -140,7 +140,8 @@ def test_mains_lines_are_found_and_notched_without_touching_the_rest():
         y = stats.bandpass(x, fs, mains="auto")
         np.testing.assert_array_equal(y, stats.bandpass(x, fs, mains=f0))
         # the lines go (a sinusoid's kurtosis -1.5 dominated the mixture), the broadband power stays
-        assert abs(np.median(stats.excess_kurtosis(y))) < 0.15 < abs(np.median(stats.excess_kurtosis(stats.bandpass(x, fs))))
+        raw_k = np.median(stats.excess_kurtosis(stats.bandpass(x, fs)))
+        assert abs(np.median(stats.excess_kurtosis(y))) < 0.15 < abs(raw_k)
         assert 0.88 < np.var(y) / np.var(stats.bandpass(band, fs)) < 1.0  # 9 notches of 2 Hz: 7 % of a flat band
         assert stats.median_frequency(stats.bandpass(x, fs), fs)[0] == pytest.approx(f0, abs=2)
         assert abs(stats.median_frequency(y, fs)[0] - f0) > 20
@@ -167,5 +168,6 @@ def test_window_kurtosis_sees_the_signal_not_its_changing_amplitude_or_one_trans
         # independent check: the median of the per-window kurtosis computed here
         y = stats.bandpass(x, fs)
         w = int(stats.WINDOW_S * fs)
-        per = [float(np.mean((b - b.mean()) ** 4) / np.var(b) ** 2 - 3) for b in np.split(y[:len(y) // w * w, 0], len(y) // w)]
+        blocks = np.split(y[:len(y) // w * w, 0], len(y) // w)
+        per = [float(np.mean((b - b.mean()) ** 4) / np.var(b) ** 2 - 3) for b in blocks]
         assert ph["window_kurtosis"][0] == pytest.approx(np.median(per), rel=1e-9)

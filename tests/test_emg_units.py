@@ -394,5 +394,6 @@ def test_neighbouring_targeted_electrodes_share_more_signal_in_grasps(protocol_t
         ds.append(d[iu])
         rs.append(stats.correlation(stats.bandpass(tr.emg, tr.fs)[tr.phase == PHASE_IDS["grasp"]])[iu])
     d, r = np.abs(np.concatenate(ds)), np.abs(np.concatenate(rs))
-    near, far, across = np.median(r[(d >= 2) & (d < 4)]), np.median(r[(d >= 9) & np.isfinite(d)]), np.median(r[~np.isfinite(d)])
+    near, far = np.median(r[(d >= 2) & (d < 4)]), np.median(r[(d >= 9) & np.isfinite(d)])
+    across = np.median(r[~np.isfinite(d)])
     assert near > 0.12 and near > 1.5 * far and near > 3.0 * across
