@@ -62,7 +62,8 @@ wider, and their fibre-end waves shared), spectra (median frequency set by width
 bipolar spacing), and fatigue: a lower CV stretches every action potential in time by the same
 factor, ``s(t) -> s(t cv1 / cv0)``, so every spectrum is compressed, ``S(f) -> S(f cv0 / cv1)``,
 and the median frequency falls by the fraction CV falls (Lindstrom and Magnusson 1977;
-Arendt-Nielsen and Mills 1985).  Fatigue 1 lowers CV by 20 % times the muscle's fatigue weight, as the noise model lowers its spectrum.
+Arendt-Nielsen and Mills 1985).  Fatigue 1 lowers CV by 20 % times the muscle's fatigue
+weight, as the noise model lowers its spectrum.
 
 Amplitude: the pool's gain per muscle is set so that the electrode over the muscle's belly sees
 the subject's ``mvc_uv`` RMS at full activation (the same calibration as the noise model), from
