@@ -174,6 +174,10 @@ def sweep_set_stats(model: str, seed: int, subjects: int, seconds: float, mains:
 # --- figure ---------------------------------------------------------------------------------------
 
 
+def _note(ax: Any, text: str) -> None:
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.4")
+
+
 def plot_sets(sets: Mapping[str, Dict[str, Any]], path: "str | Path") -> Path:
     """One column per set: kurtosis vs level, median frequency, |r| vs distance, amplitude."""
     from intent.emg.figures import _plt, save
@@ -204,11 +208,17 @@ def plot_sets(sets: Mapping[str, Dict[str, Any]], path: "str | Path") -> Path:
                 x = [100 * 0.5 * (r["level"][0] + r["level"][1]) for r in kv if r["median"] is not None]
                 y = [r["median"] for r in kv if r["median"] is not None]
                 ax[0].plot(x, y, "o-")
+            else:
+                _note(ax[0], "no MVC recordings:\nno levels")
             ph = sm["phases"]
             ax[1].bar(list(ph), [ph[p]["median_frequency_hz"] or 0 for p in ph])
             ax[1].set_xlabel("phase")
-            ax[3].bar(list(ph), [ph[p]["excess_kurtosis"] or 0 for p in ph])
-            ax[3].set_ylabel("excess kurtosis (phase, median)")
+            xs = np.arange(len(ph))
+            ax[3].bar(xs - 0.2, [ph[p]["excess_kurtosis"] or 0 for p in ph], 0.4, label="whole phase", color="0.7")
+            ax[3].bar(xs + 0.2, [ph[p].get("window_kurtosis") or 0 for p in ph], 0.4, label="250 ms windows")
+            ax[3].set_xticks(xs, list(ph))
+            ax[3].set_ylabel("excess kurtosis (median)")
+            ax[3].legend(fontsize=8)
             corr = sm["correlation_vs_distance_active"]
         ax[0].axhline(0, color="0.6", lw=0.8)
         ax[0].axhline(1, color="0.6", lw=0.8, ls=":")
@@ -216,10 +226,12 @@ def plot_sets(sets: Mapping[str, Dict[str, Any]], path: "str | Path") -> Path:
         ax[0].set_ylabel("excess kurtosis")
         ax[1].axhspan(60, 120, color="0.9", zorder=0)
         ax[1].set_ylabel("median frequency (Hz)")
-        if corr:
-            rows = [r for r in corr if r["median"] is not None and math.isfinite(r["distance_cm"][1])]
+        rows = [r for r in corr or [] if r["median"] is not None and math.isfinite(r["distance_cm"][1])]
+        if rows:
             ax[2].plot([0.5 * (r["distance_cm"][0] + r["distance_cm"][1]) for r in rows], [r["median"] for r in rows],
                        "o-")
+        else:
+            _note(ax[2], "no electrode distances\n(--positions)" if not corr else "no pairs on one segment")
         ax[2].set_xlabel("electrode distance (cm)")
         ax[2].set_ylabel("median |r|")
         ax[2].set_ylim(0, 1)
