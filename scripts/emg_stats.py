@@ -18,15 +18,21 @@ known activation and a fatigue sweep at 30 % MVC (envs/emg_physiology.py).  The 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
+from pathlib import Path
 from typing import List, Optional
 
+from envs.emg_physiology import SETTLE_S
 from envs.emg_stats_report import load_set, plot_sets, read_positions, recording_set_stats, sweep_set_stats
 from intent.emg.classifier import package_versions
 from intent.emg.dataset import RecordingError
 from intent.fileio import json_safe, write_json
 from sim.emg import MODELS
+
+
+MIN_SWEEP_SECONDS = SETTLE_S + 0.2  # envs.emg_physiology.level_sweep's own bound
 
 
 def _num(v: Optional[float]) -> float:
@@ -66,6 +72,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error("give RECORDINGS and/or --sweep")
     if args.limit < 0 or args.sweep_subjects < 1:
         parser.error("--limit must be >= 0 and --sweep-subjects >= 1")
+    if not (math.isfinite(args.sweep_seconds) and args.sweep_seconds > MIN_SWEEP_SECONDS):
+        parser.error(f"--sweep-seconds must be a number above {MIN_SWEEP_SECONDS:g} (the first "
+                     f"{SETTLE_S:g} s of each level settle), got {args.sweep_seconds}")
+    for opt, path in (("--json", args.json), ("--figure", args.figure)):
+        if path is not None and Path(path).is_dir():
+            parser.error(f"{opt} {path}: is a folder; give a file name")
     t0 = time.perf_counter()
     mains = None if args.notch == "off" else ("auto" if args.notch == "auto" else float(args.notch))
     sets = {}

@@ -118,6 +118,16 @@ def _scripts(d: Path):
                             "--wait": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "1e400"},
                             "--trials": NEVER_INT | {"99"}},
                            {"envs.live.publish_session": _reached}),
+        "emg_stats": ([paths[4], "--json", str(out / "st.json"), "--no-progress"],
+                      {"RECORDINGS": paths[:4] + [f"x={paths[0]}"], "--limit": BAD_INT, "--seed": BAD_INT,
+                       "--sweep-subjects": BAD_INT, "--sweep-seconds": BAD_FLOAT + ["0.3"], "--notch": ["bogus", "55"],
+                       "--positions": paths[:3] + [paths[5]], "--json": [str(d / "folder")],
+                       "--figure": [str(d / "folder")]},
+                      {"RECORDINGS": set(paths[:4]) | {f"x={paths[0]}"}, "--limit": NEVER_INT | {"-1"},
+                       "--seed": NEVER_INT, "--sweep-subjects": NEVER_INT | {"-1", "0"},
+                       "--sweep-seconds": NEVER_FLOAT | {"nan", "inf", "-inf", "-1", "0", "1e400", "0.3"},
+                       "--notch": {"bogus", "55"}, "--positions": set(paths[:3]) | {paths[5]},
+                       "--json": {str(d / "folder")}, "--figure": {str(d / "folder")}}, {}),
         "live_decode": (["--train-from", paths[3], "--no-vision", "--duration", "1"],
                         {"--train-from": paths[:3] + [paths[4]], "--n-estimators": BAD_INT,
                          "--resolve-timeout": BAD_FLOAT, "--idle-timeout": BAD_FLOAT, "--duration": BAD_FLOAT,
@@ -182,7 +192,7 @@ def check_clean(name, option, value, status, stderr, must_refuse):
 
 
 @pytest.mark.parametrize("name", ["import_emg", "import_session", "export_session", "segment", "evaluate_emg",
-                                  "run_protocol", "stream_session", "live_decode"])
+                                  "run_protocol", "stream_session", "live_decode", "emg_stats"])
 @given(data=st.data())
 def test_fuzz_cli_arguments(name, inputs, monkeypatch, data):
     base, bad, must, patches = _scripts(inputs)[name]
