@@ -171,3 +171,27 @@ def test_window_kurtosis_sees_the_signal_not_its_changing_amplitude_or_one_trans
         blocks = np.split(y[:len(y) // w * w, 0], len(y) // w)
         per = [float(np.mean((b - b.mean()) ** 4) / np.var(b) ** 2 - 3) for b in blocks]
         assert ph["window_kurtosis"][0] == pytest.approx(np.median(per), rel=1e-9)
+
+
+def test_a_real_style_set_without_mvc_or_positions_is_reported_and_drawn(tmp_path):
+    """Imported held-gesture files (label only, unknown channel names, 50 Hz mains): no levels and
+    no distances, the mains found per recording, and a figure whose empty panels say why."""
+    from envs.emg_stats_report import plot_sets, recording_set_stats
+    from intent.emg.dataset import Recording
+
+    rng = np.random.default_rng(8)
+    fs, n = 1000.0, 4000
+    t = np.arange(n) / fs
+    recs = []
+    for k in range(2):
+        x = stats.bandpass(rng.standard_normal((n, 2)), fs) * np.where(t < 1.5, 0.2, 1.0)[:, None]
+        x = x + 2.0 * np.sin(2 * np.pi * 50.0 * t)[:, None]
+        label = np.where(t < 1.5, 0, 1).astype(np.int16)
+        recs.append(Recording(x, fs, label, ("FLEX", "THUMB"), "p", "0", k))
+    rep = recording_set_stats(recs, mains="auto")
+    sm = rep["summary"]
+    assert sm["mains_notched"] == {"50": 2} and sm["kurtosis_vs_level"] is None
+    assert sm["correlation_vs_distance_active"] is None and set(sm["phases"]) == {"rest", "hold"}
+    assert abs(sm["phases"]["hold"]["window_kurtosis"]) < 0.5  # Gaussian once the line is gone
+    path = plot_sets({"real": rep}, tmp_path / "real.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
