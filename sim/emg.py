@@ -424,11 +424,17 @@ class SubjectEmg:
             self._geometry[s] = unit_geometry(self.pool, self.placed_electrodes(s))
         return self._geometry[s]
 
-    def unit_signal(self, t_grid: np.ndarray, excitation: np.ndarray, rng: np.random.Generator,
-                    session_index: int, cv_scale: np.ndarray) -> UnitSignal:
-        """The motor units' signal for an excitation ``(len(t_grid), N_MUSCLES)`` on a uniform
-        grid starting at or before 0 s, with spikes drawn from ``rng``."""
+    def unit_signal(self, t_grid: np.ndarray, activation: np.ndarray, rng: np.random.Generator,
+                    session_index: int, fatigue_level: float = 0.0) -> UnitSignal:
+        """The motor units' signal for an activation ``(len(t_grid), N_MUSCLES)`` (fractions of
+        MVC) on a uniform grid starting at or before 0 s, with spikes drawn from ``rng``.  The
+        pool's excitation is its drive map of the activation; fatigue (``fatigue_level`` 0..1, x
+        each muscle's weight) raises that drive and slows conduction (``sim.emg_units``)."""
         pool = self.pool
+        w = np.array([mu.fatigue_weight for mu in MUSCLE_TABLE])
+        excitation = np.clip(pool.excitation(activation) * (1.0 + FATIGUE_DRIVE_RISE * fatigue_level * w),
+                             0.0, MAX_EXCITATION)
+        cv_scale = 1.0 - FATIGUE_CV_DROP * fatigue_level * w
         top = excitation.max(axis=0)
         units = np.flatnonzero(pool.threshold <= top[pool.muscle])
         times, who = spike_trains(pool, t_grid, excitation, rng, units)
@@ -529,7 +535,7 @@ def _render(subj: SubjectEmg, act: np.ndarray, rng: np.random.Generator, session
     return y * 1e-6
 
 
-def excitation_grid(t: np.ndarray, act: np.ndarray, end_s: float) -> Tuple[np.ndarray, np.ndarray]:
+def on_rate_grid(t: np.ndarray, act: np.ndarray, end_s: float) -> Tuple[np.ndarray, np.ndarray]:
     """The activation ``act`` (on times ``t``) resampled on the motor units' rate grid, from
     ``SPIKE_LEAD_S`` before 0 to ``end_s`` (held constant outside ``t``)."""
     n = int(math.ceil((end_s + SPIKE_LEAD_S) / RATE_GRID_S)) + 2
@@ -544,10 +550,8 @@ def _render_units(subj: SubjectEmg, act: np.ndarray, rng: np.random.Generator,
     cfg = subj.config
     n = len(act)
     t = np.arange(n) / cfg.fs
-    w = np.array([mu.fatigue_weight for mu in MUSCLE_TABLE])
-    grid, exc = excitation_grid(t, act, n / cfg.fs)
-    exc = np.clip(subj.pool.excitation(exc) * (1.0 + FATIGUE_DRIVE_RISE * fatigue_level * w), 0.0, MAX_EXCITATION)
-    sig = subj.unit_signal(grid, exc, spikes, 0, 1.0 - FATIGUE_CV_DROP * fatigue_level * w)
+    grid, act_grid = on_rate_grid(t, act, n / cfg.fs)
+    sig = subj.unit_signal(grid, act_grid, spikes, 0, fatigue_level)
     y = sig.block(0, n)
     y = y + subj.floor_uv * rng.standard_normal(y.shape)
     y = signal.sosfilt(subj.acq_sos, y, axis=0)
@@ -663,14 +667,9 @@ class TrialEmgStream:
             self._src_zi = [signal.sosfilt(sos, warm[:, m], zi=np.zeros((len(sos), 2)))[1]
                             for m, sos in enumerate(self._src_sos)]
         else:
-            # fatigue: conduction slows (every action potential stretches in time) and the drive
-            # for the same force rises (sim.emg_units)
-            self.cv_scale = 1.0 - FATIGUE_CV_DROP * fat * w
-            drive = 1.0 + FATIGUE_DRIVE_RISE * fat * w
-            grid, exc = excitation_grid(t_m, act_m, n_pad / cfg.fs)
-            self._units = subj.unit_signal(grid, np.clip(subj.pool.excitation(exc) * drive, 0.0, MAX_EXCITATION),
-                                           rng_for(subj.seed, "emg", TAG_SPIKES, *key), self.session_index,
-                                           self.cv_scale)
+            grid, act_grid = on_rate_grid(t_m, act_m, n_pad / cfg.fs)
+            self._units = subj.unit_signal(grid, act_grid, rng_for(subj.seed, "emg", TAG_SPIKES, *key),
+                                           self.session_index, fat)
         self._acq_zi = np.zeros((len(subj.acq_sos), 2, C))
         self._block = 0
         self._buf = np.zeros((0, C))
