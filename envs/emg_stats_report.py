@@ -102,7 +102,8 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
             mvc = None
         d = distances_for(r.channels, positions)
         f0 = line_of(r)
-        ph = stats.phase_stats(r.emg, r.fs, r.phase, r.label, mvc, d, mains=f0)
+        y = stats.bandpass(r.emg, r.fs, mains=f0)
+        ph = stats.band_phase_stats(y, r.fs, r.phase, r.label, mvc, d)
         per_rec.append({"source": r.source, "subject": r.subject, "session": r.session, "trial": r.trial,
                         "mains_hz": f0, "phases": ph})
         for name, p in ph.items():
@@ -114,7 +115,6 @@ def recording_set_stats(recs: Sequence[Recording], positions: Optional[Mapping[s
                                          else np.nan]))
             if "level" in p:
                 acc["level"].append(p["level"])
-        y = stats.bandpass(r.emg, r.fs, mains=f0)
         if mvc is not None:
             rms, k = stats.window_stats(y, r.fs)
             with np.errstate(invalid="ignore", divide="ignore"):

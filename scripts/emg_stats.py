@@ -125,10 +125,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                 f"{k} Hz x{v}" if k != "none" else f"none found x{v}" for k, v in sm["mains_notched"].items())
             print(f"{name}: {sm['n_trials']} trials, {sm['n_mvc']} MVC recordings{notched}")
             for ph, v in sm["phases"].items():
-                print(f"  {ph:7} MDF {v['median_frequency_hz'] or float('nan'):6.1f} Hz, kurtosis "
-                      f"{v['excess_kurtosis'] if v['excess_kurtosis'] is not None else float('nan'):5.2f} "
-                      f"(250 ms windows {_num(v.get('window_kurtosis')):5.2f}), median |r| "
-                      f"{v['median_abs_correlation'] if v['median_abs_correlation'] is not None else float('nan'):.3f}")
+                print(f"  {ph:7} MDF {_num(v['median_frequency_hz']):6.1f} Hz, kurtosis "
+                      f"{_num(v['excess_kurtosis']):5.2f} (250 ms windows {_num(v.get('window_kurtosis')):5.2f}), "
+                      f"median |r| {_num(v['median_abs_correlation']):.3f}")
     print(f"wrote {args.json}" + (f" and {args.figure}" if args.figure else ""))
     return 0
 

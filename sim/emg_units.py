@@ -395,7 +395,7 @@ class UnitSignal:
     def __init__(self, pool: MotorUnitPool, geometry: Tuple[np.ndarray, np.ndarray, np.ndarray], fs: float,
                  cv_scale: np.ndarray, spike_times: np.ndarray, spike_units: np.ndarray, units: np.ndarray) -> None:
         self.fs = float(fs)
-        amp, wsp, _ = geometry
+        amp, wsp, dist = geometry
         C = amp.shape[0]
         self.C = C
         widths, self._basis, self._centre = width_basis(fs)
@@ -404,7 +404,7 @@ class UnitSignal:
         units = np.asarray(units, dtype=np.int64)
         cv = 100.0 * pool.cv_m_s[units] * cv_scale[pool.muscle[units]]  # cm/s
         A = amp[:, units]  # (C, U')
-        F = pool.size[units][None, :] * end_effect_gain(geometry[2][:, units])  # fibre-end waves (0 across segments)
+        F = pool.size[units][None, :] * end_effect_gain(dist[:, units])  # fibre-end waves (0 across segments)
         # leave out pairs too weak to matter (relative to the unit's strongest electrode view)
         strongest = np.maximum(A.max(axis=0, initial=0.0), F.max(axis=0, initial=0.0))
         floor = MIN_RELATIVE_AMPLITUDE * np.maximum(strongest, 1e-300)

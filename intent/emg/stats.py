@@ -51,7 +51,6 @@ LEVEL_BINS = (0.0, 0.05, 0.10, 0.20, 0.40, 0.60, 1.01)  # fractions of MVC
 DISTANCE_BINS_CM = (0.0, 2.0, 4.0, 6.0, 9.0, 13.0, 30.0)
 MIN_PHASE_S = 0.1  # phases shorter than this (in one recording) get no statistics
 MAINS_HZ = (50.0, 60.0)
-MAINS_OPTIONS = (None, "auto", 50.0, 60.0)
 NOTCH_WIDTH_HZ = 2.0  # -3 dB width of every notch (constant: higher harmonics get no wider notches)
 MAINS_PEAK_RATIO = 5.0  # detect_mains: a line this many times its neighbourhood's median power
 
@@ -216,7 +215,12 @@ def phase_stats(emg: np.ndarray, fs: float, phase: Optional[np.ndarray], label: 
     per channel, the correlation matrix, and (with ``distances``, channels x channels in cm, inf
     between segments) |r| against distance.  Phases shorter than ``MIN_PHASE_S`` are left out;
     ``mains`` as in :func:`bandpass`."""
-    y = bandpass(emg, fs, mains=mains)
+    return band_phase_stats(bandpass(emg, fs, mains=mains), fs, phase, label, mvc, distances)
+
+
+def band_phase_stats(y: np.ndarray, fs: float, phase: Optional[np.ndarray], label: np.ndarray,
+                     mvc: Optional[np.ndarray] = None, distances: Optional[np.ndarray] = None) -> Dict[str, Any]:
+    """:func:`phase_stats` of a recording already band-passed (``bandpass``)."""
     out: Dict[str, Any] = {}
     for name, mask in phase_masks(phase, label).items():
         if mask.sum() < MIN_PHASE_S * fs:
